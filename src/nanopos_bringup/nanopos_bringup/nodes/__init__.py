@@ -1,0 +1,1 @@
+"""ROS 2 node wrappers (the only modules here that import rclpy)."""

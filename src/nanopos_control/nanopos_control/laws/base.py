@@ -1,0 +1,93 @@
+"""What every control-law kernel offers, and the shared discrete implementation of LTI laws.
+
+A law computes the actuator voltage u_a (V, amplifier-output scale, ARCHITECTURE.md) from the
+reference sample and the stage sample. An LTI law is defined once, in continuous time, by
+`controller_lti()` (inputs: the reference r followed by the measurement channels it uses, in
+`measurement_channels` order; one output u_a); the per-sample `step` runs the same system
+discretised at the loop's sample rate, so analysis, tuning and simulation cannot drift apart.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, Protocol, runtime_checkable
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+
+from nanopos_plant.models.samples import ReferenceSample, StageSample
+
+
+@runtime_checkable
+class ControlLaw(Protocol):
+    """The per-sample face of a feedback or feed-forward kernel."""
+
+    sample_rate_hz: float
+    measurement_channels: tuple[str, ...]
+
+    def reset(self) -> None: ...
+
+    def step(self, reference: ReferenceSample, measurement: StageSample) -> float: ...
+
+
+class LinearControlLaw(ABC):
+    """Base for laws that are linear and time-invariant between parameter changes.
+
+    Subclasses implement `controller_lti()`. Discretisation defaults to the bilinear
+    (Tustin) map, which keeps a stable continuous law stable and preserves the shape of its
+    frequency response below fs/2; `discretisation="zoh"` is available for comparison.
+    """
+
+    measurement_channels: tuple[str, ...] = ("displacement",)
+    discretisation: str = "tustin"
+
+    def __init__(self, sample_rate_hz: float) -> None:
+        if not sample_rate_hz > 0:
+            raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
+        self.sample_rate_hz = float(sample_rate_hz)
+        self._state: NDArray[np.float64] = np.zeros(0)
+        self._rebuild()
+
+    @abstractmethod
+    def controller_lti(self) -> control.StateSpace:
+        """Continuous-time law: inputs [r, *measurement_channels] → output u_a (V)."""
+
+    def stage_requirements(self) -> dict[str, Any]:
+        """Stage settings this law relies on (e.g. DI sets the filter cut-off); none by default."""
+        return {}
+
+    # -- shared implementation ----------------------------------------------------------
+    def discrete_matrices(
+        self,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(A, B, C, D) of the law discretised at the sample rate (the fused loop uses these)."""
+        return self._a, self._b, self._c, self._d
+
+    def _rebuild(self) -> None:
+        sys = control.ss(self.controller_lti())
+        n_inputs = 1 + len(self.measurement_channels)
+        if sys.ninputs != n_inputs or sys.noutputs != 1:
+            raise ValueError(
+                f"{type(self).__name__}.controller_lti() must have {n_inputs} inputs "
+                f"(r, {', '.join(self.measurement_channels)}) and 1 output, "
+                f"got {sys.ninputs} inputs and {sys.noutputs} outputs"
+            )
+        dsys = control.c2d(sys, 1.0 / self.sample_rate_hz, method=self.discretisation)
+        self._a = np.asarray(dsys.A, dtype=float)
+        self._b = np.asarray(dsys.B, dtype=float)
+        self._c = np.asarray(dsys.C, dtype=float)
+        self._d = np.asarray(dsys.D, dtype=float)
+        if self._state.shape != (self._a.shape[0],):
+            self._state = np.zeros(self._a.shape[0])
+
+    def reset(self) -> None:
+        self._state = np.zeros(self._a.shape[0])
+
+    def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
+        inputs = np.empty(1 + len(self.measurement_channels))
+        inputs[0] = reference.position
+        for i, name in enumerate(self.measurement_channels):
+            inputs[i + 1] = measurement.channel(name)
+        output = float(self._c[0] @ self._state + self._d[0] @ inputs)
+        self._state = self._a @ self._state + self._b @ inputs
+        return output

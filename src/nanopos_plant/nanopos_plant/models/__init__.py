@@ -1,0 +1,1 @@
+"""Stage, instrumentation and trajectory kernels (plain Python, no rclpy)."""

@@ -1,0 +1,1 @@
+"""nanopos_tools."""
