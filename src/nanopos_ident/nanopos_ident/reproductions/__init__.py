@@ -1,0 +1,1 @@
+"""Thesis reproductions of this package: see nanopos_plant.reproduction."""
