@@ -6,7 +6,6 @@ import math
 import control
 import numpy as np
 import pytest
-
 from nanopos_plant.models.modal import ChargeModel, ForceSensorModel, ModalModel, Mode
 from nanopos_plant.models.presets import get_preset
 

@@ -6,7 +6,6 @@ import math
 import control
 import numpy as np
 import pytest
-
 from nanopos_plant.models.presets import get_preset, preset_names
 from nanopos_plant.models.signal_chain import plant_lti
 
@@ -50,8 +49,10 @@ def test_single_mode_tables_reproduce_printed_gain_frequency_damping(
     # b0, a0 and b0/a0 are each printed to 3 significant figures: the rounding of b0 and a0
     # (<= 0.45 % together) plus half a unit of the printed ratio gives <= 0.001 µm/V
     assert model.dc_gain() / UM == pytest.approx(k_um_per_v, abs=0.001)
-    assert mode.frequency_hz == pytest.approx(f0_hz, abs=0.6)
-    assert mode.damping == pytest.approx(zeta, abs=0.00006)
+    # f0 = sqrt(a0)/2pi: a0's rounding (<= 0.23 %) halves under the root, plus half a printed Hz
+    assert mode.frequency_hz == pytest.approx(f0_hz, abs=0.5 + 0.0012 * f0_hz)
+    # zeta = a1 / (2 sqrt(a0)): a1 and a0 rounding (<= 0.5 %) plus half a printed unit
+    assert mode.damping == pytest.approx(zeta, abs=0.00005 + 0.005 * zeta)
 
 
 def test_table_3_1_has_three_modes_with_piston_mode_at_1660_hz() -> None:
