@@ -1,0 +1,35 @@
+# nanopos — the two commands a fresh machine needs are `make demo` and `make test`.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+VENV := .venv
+ENV := source env.sh &&
+KERNEL_SOURCES := $(shell find src -path '*/nanopos_*/models/*.py' -o -path '*/nanopos_*/laws/*.py' \
+                    -o -path '*/nanopos_control/analysis/*.py' -o -path '*/nanopos_control/tuning/*.py' | sort)
+
+.PHONY: help setup build demo test lint pytest bench clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/'
+
+setup:  ## venv with pinned wheels, CMake fix, colcon build (idempotent, seconds when nothing changed)
+	@bash scripts/setup.sh
+
+build: setup  ## same as setup
+
+demo: setup  ## run the main job: DI control of the Table 3.1 stage, recorded and analysed
+	@$(ENV) nanopos demo
+
+test: setup lint pytest  ## the whole suite: lint, kernel tests, node tests over DDS
+
+lint: setup  ## ruff on everything, mypy on the kernels
+	@$(ENV) ruff check src test bench conftest.py
+	@$(ENV) mypy $(KERNEL_SOURCES)
+
+pytest: setup
+	@$(ENV) bash scripts/run_tests.sh $(PYTEST_ARGS)
+
+bench: setup  ## every benchmark in bench/, each printing ratios measured side by side
+	@$(ENV) for b in bench/*.py; do echo "== $$b"; python $$b || exit 1; done
+
+clean:  ## remove build products (keeps the venv)
+	rm -rf build install log

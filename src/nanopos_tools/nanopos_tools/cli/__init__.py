@@ -1,0 +1,1 @@
+"""The nanopos command line."""

@@ -1,0 +1,42 @@
+"""`nanopos run PKG EXE [args…]`: start a node executable found through the ament index,
+exactly where `ros2 run` would look (lib/<pkg>/<exe>)."""
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any
+
+from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+from nanopos_tools.cli.ros import CliError
+
+
+def add_parser(subparsers: Any) -> None:
+    parser = subparsers.add_parser("run", help="run a node executable of a package (like ros2 run)")
+    parser.add_argument("package")
+    parser.add_argument("executable")
+    parser.add_argument("arguments", nargs=argparse.REMAINDER,
+                        help="passed on, e.g. --ros-args -p name:=value --params-file FILE")
+    parser.set_defaults(func=run)
+
+
+def executables(package: str) -> list[str]:
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError as error:
+        raise CliError(f"package '{package}' not found (is install/setup.bash sourced?)") from error
+    folder = os.path.join(prefix, "lib", package)
+    if not os.path.isdir(folder):
+        return []
+    return sorted(name for name in os.listdir(folder)
+                  if os.access(os.path.join(folder, name), os.X_OK) and not name.startswith("."))
+
+
+def run(args: argparse.Namespace) -> int:
+    found = executables(args.package)
+    if args.executable not in found:
+        raise CliError(f"no executable '{args.executable}' in package '{args.package}' "
+                       f"(found: {', '.join(found) or 'none'})")
+    path = os.path.join(get_package_prefix(args.package), "lib", args.package, args.executable)
+    os.execv(path, [path, *args.arguments])
+    return 0  # not reached: execv replaces this process
