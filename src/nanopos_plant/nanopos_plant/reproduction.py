@@ -37,4 +37,8 @@ class ReproductionRecord:
         record = asdict(self)
         record.pop("extra")
         record["rel_diff"] = self.rel_diff
+        for key in ("ours", "thesis", "tolerance"):  # JSON has no NaN/Inf: null, with the note saying why
+            value = record[key]
+            if isinstance(value, float) and not math.isfinite(value):
+                record[key] = None
         return record
