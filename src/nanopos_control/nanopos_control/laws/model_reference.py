@@ -183,6 +183,78 @@ def sylvester_system(
     return s, rhs_full[1:]
 
 
+class ModelReferenceMap:
+    """The map θ_p = (b_0, a_1, a_0) → θ̄_c of (E.5)–(E.6) for fixed ω_c, ω_m, ω_l (rad/s).
+
+    With Z_p = 1 and the k_p-columns equilibrated, S and p of (E.6) are affine in (a_1, a_0):
+    R_p = s(s² + a_1 s + a_0)F(s)², F the filter polynomial of (6.2). The pieces are built once in
+    the scaled variable, so each map is one 13×13 solve (the adaptive law calls it every frame).
+    S is the Sylvester matrix of R_p and the constant Z_p = 1, hence never singular.
+    """
+
+    def __init__(
+        self,
+        filter_cutoff: float,
+        reference_model_cutoff: float,
+        observer_cutoff: float,
+        frequency_scale: float | None = None,
+    ) -> None:
+        w = float(reference_model_cutoff if frequency_scale is None else frequency_scale)
+        self.frequency_scale = w
+        self.filter_cutoff = float(filter_cutoff)
+        self.lambda_poly = butterworth_polynomial(PLANT_ORDER - 1, observer_cutoff / w)  # (E.3), Λ = Λ_0
+        r_m = butterworth_polynomial(PLANT_ORDER, reference_model_cutoff / w)  # W_m = k_m / R_m
+        self.k_m = (reference_model_cutoff / w) ** PLANT_ORDER  # unit DC gain
+        pieces = []
+        for a1, a0 in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0)):  # scaled a_1/ω, a_0/ω²
+            _, r_p = augmented_plant_polynomials(1.0, a1 * w, a0 * w**2, filter_cutoff, w)
+            # (E.6) with the k_p-columns equilibrated: unknowns [θ_1, k_p θ_2, k_p θ_3]
+            pieces.append(sylvester_system(1.0, r_p, self.lambda_poly, r_m))
+        (s0, p0), (s1, p1), (s2, p2) = pieces
+        self._s = (s0, s1 - s0, s2 - s0)
+        self._p = (p0, p1 - p0, p2 - p0)
+
+    def sylvester(self, plant_damping: float, plant_stiffness: float) -> tuple[FloatArray, FloatArray]:
+        """S and p of (E.6) (k_p-columns equilibrated) in the scaled variable."""
+        w = self.frequency_scale
+        a1, a0 = plant_damping / w, plant_stiffness / w**2
+        s = self._s[0] + a1 * self._s[1] + a0 * self._s[2]
+        p = self._p[0] + a1 * self._p[1] + a0 * self._p[2]
+        return s, p
+
+    def design(
+        self, plant_gain: float, plant_damping: float, plant_stiffness: float, condition: bool = True
+    ) -> ModelReferenceDesign:
+        """θ̄_c for the plant (6.3) with G_w = b_0/(s² + a_1 s + a_0); ValueError if not finite.
+
+        `condition=False` skips the condition number (reported as NaN), the costly part.
+        """
+        w = self.frequency_scale
+        k_p = plant_gain * (self.filter_cutoff / w) ** 4 / w**3  # b_0 ω_c⁴ / ω^7 in s'
+        if not (np.isfinite(k_p) and k_p != 0.0 and np.isfinite(plant_damping) and np.isfinite(plant_stiffness)):
+            raise ValueError(
+                f"plant (b0={plant_gain!r}, a1={plant_damping!r}, a0={plant_stiffness!r}) must be finite "
+                "with b0 != 0 (E.5)"
+            )
+        s, p = self.sylvester(plant_damping, plant_stiffness)
+        cond = float(np.linalg.cond(s)) if condition else float("nan")
+        if condition and not (np.isfinite(cond) and cond < 1e12):
+            raise ValueError(f"Sylvester matrix of (E.6) is singular to working precision (condition {cond:.3g})")
+        theta_c = np.asarray(np.linalg.solve(s, p), dtype=np.float64)  # (E.6)
+        if not np.all(np.isfinite(theta_c)):
+            raise ValueError("(E.6) gave non-finite control-law parameters")
+        n = PLANT_ORDER - 1
+        return ModelReferenceDesign(
+            frequency_scale=w,
+            theta1=np.asarray(theta_c[:n], dtype=np.float64),
+            theta2=np.asarray(theta_c[n : 2 * n] / k_p, dtype=np.float64),
+            theta3=float(theta_c[2 * n] / k_p),
+            c0=self.k_m / k_p,  # (E.5)
+            lambda_poly=self.lambda_poly,
+            sylvester_condition=cond,
+        )
+
+
 def synthesize(
     plant_gain: float,
     plant_damping: float,
@@ -195,34 +267,10 @@ def synthesize(
     """The map θ → θ̄_c of (E.5)–(E.6) for the augmented plant (6.3), all arguments in SI (rad/s).
 
     W_m: Butterworth of order n_p = 7 at ω_m (k_m = ω_m⁷); Λ: Butterworth pattern of order 6 at ω_l.
-    Raises ValueError when the Sylvester matrix is singular to working precision (the plant and Λ
-    are then not coprime in the sense (E.6) requires, e.g. b_0 = 0).
+    Raises ValueError for a non-finite or zero plant gain, or a singular Sylvester matrix.
     """
-    w = float(reference_model_cutoff if frequency_scale is None else frequency_scale)
-    k_p, r_p = augmented_plant_polynomials(plant_gain, plant_damping, plant_stiffness, filter_cutoff, w)
-    lam = butterworth_polynomial(PLANT_ORDER - 1, observer_cutoff / w)  # (E.3), Z_m = 1: Λ = Λ_0
-    r_m = butterworth_polynomial(PLANT_ORDER, reference_model_cutoff / w)
-    k_m = (reference_model_cutoff / w) ** PLANT_ORDER  # W_m = k_m / R_m, unit DC gain
-    # (E.6) with the k_p-columns equilibrated: solve for [θ_1, k_p θ_2, k_p θ_3], then divide by k_p
-    # (k_p carries the plant's units, m/V, and would otherwise dominate the condition number)
-    s, p = sylvester_system(1.0, r_p, lam, r_m)
-    cond = float(np.linalg.cond(s))
-    if not (np.isfinite(cond) and cond < 1e12 and np.isfinite(k_p) and k_p != 0.0):
-        raise ValueError(
-            f"Sylvester matrix of (E.6) is singular to working precision (condition {cond:.3g}); "
-            f"check plant_gain={plant_gain!r}"
-        )
-    theta_c = np.asarray(np.linalg.solve(s, p), dtype=np.float64)
-    n = PLANT_ORDER - 1
-    return ModelReferenceDesign(
-        frequency_scale=w,
-        theta1=np.asarray(theta_c[:n], dtype=np.float64),
-        theta2=np.asarray(theta_c[n : 2 * n] / k_p, dtype=np.float64),
-        theta3=float(theta_c[2 * n] / k_p),
-        c0=k_m / k_p,  # (E.5)
-        lambda_poly=lam,
-        sylvester_condition=cond,
-    )
+    mapping = ModelReferenceMap(filter_cutoff, reference_model_cutoff, observer_cutoff, frequency_scale)
+    return mapping.design(plant_gain, plant_damping, plant_stiffness)
 
 
 def reference_model(reference_model_cutoff: float) -> control.TransferFunction:
