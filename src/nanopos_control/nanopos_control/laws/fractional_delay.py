@@ -1,0 +1,171 @@
+"""Fractional-delay lines for the internal model of repetitive control, thesis §4.3.1 and [132].
+
+The plug-in repetitive controller (4.6) needs the delay e^{-τ̃_p s} with τ̃_p = τ_p − τ_δ, which is
+in general not an integer number of sample periods (Table 4.4 gives τ_δ to 10 ns). The delay of
+D = τ̃_p·f_s samples is split into an integer bulk delay M read from a circular buffer and a
+fractional part realised by
+
+- a Lagrange-interpolating FIR filter of order L (maximally flat delay, no internal state, so
+  the delay can change from one sample to the next without a transient), or
+- a Thiran all-pass IIR filter of order N (maximally flat group delay, unit magnitude; [132]
+  and the remark after Table 4.4), whose recursive state settles within a few samples after a
+  change.
+
+The buffer keeps `capacity` past inputs; changing the delay only moves the read taps, so the
+line's output is the correctly delayed history straight away.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+DELAY_FILTERS = ("lagrange", "thiran")
+
+
+def lagrange_coefficients(delay: float, order: int) -> NDArray[np.float64]:
+    """FIR taps h_0..h_L of the Lagrange interpolator for a delay of `delay` samples [132].
+
+    h_n = Π_{k≠n} (D − k)/(n − k); exact for polynomials of degree ≤ L.
+    """
+    if order < 1:
+        raise ValueError(f"order must be >= 1 for a Lagrange fractional delay, got {order}")
+    n = np.arange(order + 1)
+    taps = np.ones(order + 1)
+    for k in range(order + 1):
+        mask = n != k
+        taps[mask] *= (delay - k) / (n[mask] - k)
+    return taps
+
+
+def thiran_coefficients(delay: float, order: int) -> NDArray[np.float64]:
+    """Denominator a_0..a_N (a_0 = 1) of the Thiran all-pass z^{-N}A(z^{-1})/A(z) for `delay` samples.
+
+    a_k = (−1)^k C(N, k) Π_{n=0}^{N} (D − N + n)/(D − N + k + n) [132]; stable for D > N − 1.
+    """
+    if order < 1:
+        raise ValueError(f"order must be >= 1 for a Thiran fractional delay, got {order}")
+    if not delay > order - 1:
+        raise ValueError(f"Thiran all-pass of order {order} needs a delay > {order - 1} samples, got {delay}")
+    a = np.empty(order + 1)
+    for k in range(order + 1):
+        prod = 1.0
+        for i in range(order + 1):
+            prod *= (delay - order + i) / (delay - order + k + i)
+        a[k] = (-1) ** k * math.comb(order, k) * prod
+    return a
+
+
+class FractionalDelayLine:
+    """A delay of a real number of samples, read before the current input is written.
+
+    Use per sample: `y = line.read()` (the input of `delay_samples` samples ago, interpolated),
+    then `line.push(x)`. Reading first lets the line sit inside a feedback loop (the RC
+    internal model) without an algebraic loop, so the smallest delay is a little over one
+    sample plus the interpolator's own centre.
+    """
+
+    def __init__(
+        self, capacity: int, delay_samples: float, method: str = "lagrange", order: int = 3
+    ) -> None:
+        if method not in DELAY_FILTERS:
+            raise ValueError(f"delay filter method must be one of {DELAY_FILTERS}, got {method!r}")
+        if order < 1:
+            raise ValueError(f"delay filter order must be >= 1, got {order}")
+        if capacity < order + 2:
+            raise ValueError(f"delay line capacity must be >= {order + 2} samples, got {capacity}")
+        self.method = method
+        self.order = int(order)
+        self.capacity = int(capacity)
+        self._buf = np.zeros(self.capacity)
+        self._head = 0  # index where the next input is written
+        self._y_hist = np.zeros(self.order)  # Thiran: y_{k-1}, …, y_{k-N}
+        self._pending: float | None = None
+        self._bulk = 1
+        self._taps = np.zeros(self.order + 1)
+        self._den = np.ones(self.order + 1)
+        self.delay_samples = 0.0
+        self.set_delay(delay_samples)
+
+    # -- limits -------------------------------------------------------------------------------
+    def min_delay(self) -> float:
+        """Smallest delay (samples) this line realises with its interpolator centred."""
+        if self.method == "lagrange":
+            return float((self.order - 1) // 2 + 1)
+        return float(self.order) + 0.5
+
+    def max_delay(self) -> float:
+        """Largest delay (samples) the buffer holds with the interpolator centred."""
+        if self.method == "lagrange":
+            # taps reach offset M + L with M = floor(D) − (L − 1)//2; need M + L ≤ capacity
+            return float(self.capacity - self.order + (self.order - 1) // 2) - 1e-9
+        # Thiran: M = round(D − N), taps reach M + N
+        return float(self.capacity - 0.5) - 1e-9
+
+    def set_delay(self, delay_samples: float) -> None:
+        """Change the delay; the buffered history is kept, so the output stays valid at once."""
+        d = float(delay_samples)
+        if not math.isfinite(d):
+            raise ValueError(f"delay must be finite, got {delay_samples}")
+        if d < self.min_delay():
+            raise ValueError(
+                f"delay of {d:.3f} samples is below the {self.min_delay():.1f} samples a "
+                f"{self.method} line of order {self.order} needs"
+            )
+        if d > self.max_delay():
+            raise ValueError(
+                f"delay of {d:.3f} samples does not fit the buffer of {self.capacity} samples "
+                f"(at most {self.max_delay():.3f})"
+            )
+        if self.method == "lagrange":
+            bulk = math.floor(d) - (self.order - 1) // 2
+            self._taps = lagrange_coefficients(d - bulk, self.order)
+        else:
+            bulk = max(1, round(d - self.order))
+            self._den = thiran_coefficients(d - bulk, self.order)
+            self._taps = self._den[::-1].copy()
+        self._bulk = int(bulk)
+        self.delay_samples = d
+        self._pending = None
+
+    def reset(self) -> None:
+        """Clear the history (zero initial function)."""
+        self._buf[:] = 0.0
+        self._y_hist[:] = 0.0
+        self._head = 0
+        self._pending = None
+
+    # -- per sample ---------------------------------------------------------------------------
+    def _tap_values(self) -> NDArray[np.float64]:
+        # offsets bulk … bulk + order behind the sample about to be written
+        idx = (self._head - self._bulk - np.arange(self.order + 1)) % self.capacity
+        return self._buf[idx]
+
+    def read(self) -> float:
+        """Output for the current sample: the input `delay_samples` ago (before this push)."""
+        if self._pending is None:
+            x = self._tap_values()
+            y = float(self._taps @ x)
+            if self.method == "thiran":
+                y -= float(self._den[1:] @ self._y_hist)
+            self._pending = y
+        return self._pending
+
+    def push(self, x: float) -> None:
+        """Write the current input and move to the next sample."""
+        y = self.read()
+        if self.method == "thiran":
+            self._y_hist[1:] = self._y_hist[:-1]
+            self._y_hist[0] = y
+        self._buf[self._head] = x
+        self._head = (self._head + 1) % self.capacity
+        self._pending = None
+
+    def frequency_response(self, omega_t: NDArray[np.float64]) -> NDArray[np.complex128]:
+        """H(e^{jΩ}) of the line at normalised frequencies Ω = ω/f_s (rad/sample)."""
+        z1 = np.exp(-1j * np.asarray(omega_t, dtype=float))
+        k = np.arange(self.order + 1)
+        num = (self._taps[None, :] * z1[:, None] ** k[None, :]).sum(axis=1)
+        den = (self._den[None, :] * z1[:, None] ** k[None, :]).sum(axis=1) if self.method == "thiran" else 1.0
+        return np.asarray(z1**self._bulk * num / den, dtype=np.complex128)
