@@ -1,0 +1,483 @@
+"""The simulated stage: modal structure + signal chain, stepped one sample at a time.
+
+Sample cycle (ARCHITECTURE.md): `measure()` returns y_k at t_k (ADC of the anti-aliased sensor
+signal; the DAC still holds u_{k-1}), `advance(u_k)` quantises u_k at the DAC, holds it over
+[t_k, t_{k+1}) and integrates the linear analog system of `signal_chain.build_analog_system`
+exactly (ZOH, matrix exponential). The input non-linearities (hysteresis (2.1), Preisach, creep)
+give d_u (V) from the actuator voltage at t_k; d_u is held over the sample and added to u_a
+(3.1)/(2.34)–(2.36). The amplifier saturates at ±limit: when its output would leave the range
+during a sample, the downstream is driven by the clamped value for that sample.
+
+The discrete matrices are exposed by `discrete()` (state x, inputs `signal_chain.INPUTS`,
+outputs `signal_chain.OUTPUTS`) for a compiled loop that reproduces this stepping.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Protocol, runtime_checkable
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+
+from nanopos_plant.models.disturbances import Disturbance
+from nanopos_plant.models.modal import ModalModel
+from nanopos_plant.models.presets import StagePreset, get_preset
+from nanopos_plant.models.samples import StageSample
+from nanopos_plant.models.signal_chain import (
+    IN_CLAMP,
+    IN_DAC,
+    IN_DU,
+    IN_DW,
+    IN_NF,
+    IN_NW,
+    INPUTS,
+    OUT,
+    OUTPUTS,
+    AnalogSystem,
+    Converter,
+    FilterConfig,
+    NoiseStream,
+    ShuntConfig,
+    SignalChainConfig,
+    StageConfig,
+    build_analog_system,
+    butterworth_matrices,
+    plant_lti,
+    white_noise_std,
+    zoh,
+)
+
+FloatArray = NDArray[np.float64]
+
+
+@runtime_checkable
+class InputNonlinearity(Protocol):
+    """Hysteresis (2.1), Preisach or creep: maps the actuator voltage to the disturbance d_u (V)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, u_a: float, dt: float) -> float: ...
+
+
+@dataclass(frozen=True)
+class StageCounters:
+    """Saturation events since the last reset (for the loop statistics)."""
+
+    dac_saturations: int = 0
+    amplifier_saturations: int = 0
+    adc_saturations: int = 0
+    force_adc_saturations: int = 0
+
+
+@dataclass(frozen=True)
+class DiscreteStage:
+    """The stage's exact ZOH matrices at its sample rate.
+
+    x_{k+1} = ad x_k + bd v_k with v = INPUTS (v_dac, d_u, n_y, n_f, d_w, clamp) held over the
+    sample; outputs y_k = c x_k + d v (OUTPUTS). The `_clamped` set applies on samples where the
+    amplifier saturates (the clamp input then replaces the amplifier output downstream).
+    """
+
+    ad: FloatArray
+    bd: FloatArray
+    c: FloatArray
+    d: FloatArray
+    ad_clamped: FloatArray
+    bd_clamped: FloatArray
+    c_clamped: FloatArray
+    d_clamped: FloatArray
+    sample_rate_hz: float
+    slices: Mapping[str, slice]
+    inputs: tuple[str, ...] = INPUTS
+    outputs: tuple[str, ...] = OUTPUTS
+
+
+_Y_APPLIED = OUT["applied_voltage"]
+_Y_TRUE = OUT["true_displacement"]
+_Y_CHARGE = OUT["charge"]
+_Y_SHUNT = OUT["shunt_voltage"]
+_Y_ADC_DISP = OUT["adc_displacement"]
+_Y_ADC_FORCE = OUT["adc_force"]
+
+_FILTER_SLICES = {"reconstruction": ("reconstruction",), "anti_aliasing": ("aa_displacement", "aa_force")}
+
+
+class SimulatedStage:
+    """A piezo stage with its instrumentation, per sample (see module docstring).
+
+    `config` is a StageConfig, a StagePreset or a preset name; `sample_rate_hz` defaults to the
+    preset's. `seed` fixes every noise stream (converter ENOB noise, sensor and force noise).
+    `input_nonlinearities` are objects with reset()/step(u_a, dt) -> d_u (hysteresis, creep);
+    switch them with `set_nonlinearity_enabled`.
+    """
+
+    def __init__(
+        self,
+        config: StageConfig | StagePreset | str,
+        sample_rate_hz: float | None = None,
+        seed: int = 0,
+        input_nonlinearities: Sequence[InputNonlinearity] = (),
+        input_disturbance: Disturbance | None = None,
+        output_disturbance: Disturbance | None = None,
+    ) -> None:
+        preset: StagePreset | None = None
+        if isinstance(config, str):
+            preset = get_preset(config)
+        elif isinstance(config, StagePreset):
+            preset = config
+        cfg = preset.config if preset is not None else config
+        if not isinstance(cfg, StageConfig):
+            raise ValueError(
+                f"config must be a StageConfig, StagePreset or preset name, got {type(config).__name__}"
+            )
+        self._initial_config = cfg.validated()
+        if sample_rate_hz is None:
+            if preset is None:
+                raise ValueError("sample_rate_hz is required when config is a StageConfig")
+            sample_rate_hz = preset.sample_rate_hz
+        if not sample_rate_hz > 0 or not math.isfinite(sample_rate_hz):
+            raise ValueError(f"sample_rate_hz must be > 0 and finite, got {sample_rate_hz!r}")
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.dt = 1.0 / self.sample_rate_hz
+        self.seed = int(seed)
+        self._nonlinearities: list[InputNonlinearity] = list(input_nonlinearities)
+        for nl in self._nonlinearities:
+            if not isinstance(nl, InputNonlinearity):
+                raise ValueError(f"{type(nl).__name__} lacks reset()/step(u_a, dt) of InputNonlinearity")
+        self._nl_enabled = True
+        self._input_disturbance = input_disturbance
+        self._output_disturbance = output_disturbance
+        self._chain = cfg.chain
+        self._payload_on = cfg.payload_on
+        self._system: AnalogSystem = build_analog_system(cfg.active_model(), cfg.chain)
+        self._install(self._system, np.zeros(self._system.n_states))
+        self._make_converters()
+        self.k = 0
+        self._amp_saturations = 0
+        self._last: StageSample | None = None
+        self._last_k = -1
+
+    # -- construction helpers -------------------------------------------------------------
+    def _install(self, system: AnalogSystem, x: FloatArray, u: FloatArray | None = None) -> None:
+        """Discretise `system` and set the state vector [x, held inputs]."""
+        n, m = system.n_states, len(INPUTS)
+        ad, bd = zoh(system.a, system.b, self.dt)
+        adc, bdc = zoh(system.a_clamped, system.b_clamped, self.dt)
+        self._discrete = DiscreteStage(
+            ad, bd, system.c, system.d, adc, bdc, system.c_clamped, system.d_clamped,
+            self.sample_rate_hz, dict(system.slices),
+        )
+        self._system = system
+        self._n = n
+        self._ab = np.hstack([ad, bd])
+        self._ab_clamped = np.hstack([adc, bdc])
+        self._cd = np.hstack([system.c, system.d])
+        self._cd_clamped = np.hstack([system.c_clamped, system.d_clamped])
+        xu = np.zeros(n + m)
+        xu[:n] = x
+        if u is not None:
+            xu[n:] = u
+        self._xu = xu
+        self._xnext = np.zeros(n)
+        self._y = np.zeros(len(OUTPUTS))
+        self._clamped = False
+        amp_row = self._cd[OUT["amplifier_unsaturated"]]
+        self._amp_c = amp_row[:n].copy()
+        self._amp_d = amp_row[n:].copy()
+        self._ua_row = self._cd[OUT["applied_voltage"]].copy()
+        self._ua_row_clamped = self._cd_clamped[OUT["applied_voltage"]].copy()
+        self._limit = self._chain.amplifier.limit_v
+        self._inv_amp_gain = 1.0 / self._chain.amplifier.gain
+        self._inv_sensor_gain = 1.0 / self._chain.sensor.gain
+        self._has_force = system.model.force is not None
+
+    def _make_converters(self) -> None:
+        seeds = np.random.SeedSequence(self.seed).spawn(5)
+        gens = [np.random.default_rng(s) for s in seeds]
+        chain = self._chain
+        self._dac = Converter(chain.dac, gens[0])
+        self._adc = Converter(chain.adc, gens[1])
+        fadc = chain.force_channel.adc
+        self._force_adc = Converter(fadc, gens[2]) if fadc is not None else None
+        fs = self.sample_rate_hz
+        self._sensor_noise = NoiseStream(white_noise_std(chain.sensor.noise_density, fs), gens[3])
+        self._force_noise = NoiseStream(
+            white_noise_std(chain.force_channel.noise_density, self.sample_rate_hz), gens[4]
+        )
+
+    # -- the sample cycle ------------------------------------------------------------------
+    def measure(self) -> StageSample:
+        """y_k at t_k (step 1 of the sample cycle); repeated calls within a sample agree."""
+        if self._last_k == self.k and self._last is not None:
+            return self._last
+        y = self._y
+        np.matmul(self._cd_clamped if self._clamped else self._cd, self._xu, out=y)
+        disp = self._adc.convert(float(y[_Y_ADC_DISP])) * self._inv_sensor_gain
+        force = float(y[_Y_ADC_FORCE])
+        if self._force_adc is not None:
+            force = self._force_adc.convert(force)
+        sample = StageSample(
+            displacement=disp,
+            force_voltage=force,
+            charge=float(y[_Y_CHARGE]),
+            shunt_voltage=float(y[_Y_SHUNT]),
+            applied_voltage=float(y[_Y_APPLIED]),
+            true_displacement=float(y[_Y_TRUE]),
+        )
+        self._last, self._last_k = sample, self.k
+        return sample
+
+    def advance(self, u_command: float) -> None:
+        """Apply u_k (V, u_a scale) at the DAC and integrate the stage to t_{k+1}."""
+        n = self._n
+        xu = self._xu
+        xu[n + IN_DAC] = self._dac.convert(u_command * self._inv_amp_gain)
+        d_u = 0.0
+        if self._nl_enabled and self._nonlinearities:
+            u_a = float(np.dot(self._ua_row_clamped if self._clamped else self._ua_row, xu))
+            for nl in self._nonlinearities:
+                d_u += nl.step(u_a, self.dt)  # (2.34)–(2.36)
+        if self._input_disturbance is not None:
+            d_u += self._input_disturbance.value(self.k)
+        xu[n + IN_DU] = d_u
+        xu[n + IN_NW] = self._sensor_noise.next()
+        xu[n + IN_NF] = self._force_noise.next()
+        out_dist = self._output_disturbance
+        xu[n + IN_DW] = out_dist.value(self.k) if out_dist is not None else 0.0
+        xnext = self._xnext
+        np.matmul(self._ab, xu, out=xnext)
+        u_view = xu[n:]
+        amp_start = float(np.dot(self._amp_c, xu[:n]) + np.dot(self._amp_d, u_view))
+        amp_end = float(np.dot(self._amp_c, xnext) + np.dot(self._amp_d, u_view))
+        lim = self._limit
+        if abs(amp_end) > lim or abs(amp_start) > lim:
+            xu[n + IN_CLAMP] = lim if amp_end > 0 else -lim
+            np.matmul(self._ab_clamped, xu, out=xnext)
+            self._clamped = True
+            self._amp_saturations += 1
+        else:
+            self._clamped = False
+        xu[:n] = xnext
+        self.k += 1
+
+    # -- run-time changes --------------------------------------------------------------------
+    def set_payload(self, on: bool) -> None:
+        """Attach/remove the payload (Tables 5.1, 6.1): swap matrices, keep w and dw/dt."""
+        if on == self._payload_on:
+            return
+        model = self._initial_config.active_model(on)
+        self._rebuild(model, self._chain, changed_filters=())
+        self._payload_on = on
+
+    def set_filter(self, order: int, cutoff_hz: float, which: str = "both") -> None:
+        """Program W_r and/or W_a (which = both | reconstruction | anti_aliasing) (3.45).
+
+        A changed filter restarts at rest at its present output value, so its output is
+        continuous; all other states are kept.
+        """
+        filt = FilterConfig(order=order, cutoff_hz=cutoff_hz).validated()
+        if which == "both":
+            chain = replace(self._chain, reconstruction=filt, anti_aliasing=filt)
+            changed: tuple[str, ...] = ("reconstruction", "anti_aliasing")
+        elif which == "reconstruction":
+            chain = replace(self._chain, reconstruction=filt)
+            changed = (which,)
+        elif which == "anti_aliasing":
+            chain = replace(self._chain, anti_aliasing=filt)
+            changed = (which,)
+        else:
+            raise ValueError(f"which must be 'both', 'reconstruction' or 'anti_aliasing', got {which!r}")
+        self._rebuild(self._system.model, chain, changed_filters=changed)
+
+    def set_shunt(self, shunt: ShuntConfig | None) -> None:
+        """Insert, retune or remove the series shunt Z(s) = sL + R (fig. 3.10, (3.36)), q continuous."""
+        if shunt is not None:
+            shunt.validated()
+            if self._system.model.charge is None:
+                raise ValueError("shunt needs a charge model (C_p, alpha) (3.3)")
+        self._rebuild(self._system.model, replace(self._chain, shunt=shunt), changed_filters=())
+
+    def set_sensor_noise_density(self, density: float) -> None:
+        """Sensor white-noise density, m/sqrt(Hz) (§4.4.1: 7.9 pm/sqrt(Hz))."""
+        chain = replace(self._chain, sensor=replace(self._chain.sensor, noise_density=density)).validated()
+        self._chain = chain
+        self._sensor_noise.sigma = white_noise_std(density, self.sample_rate_hz)
+
+    def apply_requirements(self, requirements: Mapping[str, Any]) -> None:
+        """Apply a law's `stage_requirements()`.
+
+        Keys: filter_cutoff_hz / filter_order (both filters), reconstruction_cutoff_hz,
+        anti_aliasing_cutoff_hz, shunt_inductance + shunt_resistance (or shunt: ShuntConfig|None),
+        sensor_noise_density, payload_on.
+        """
+        req = dict(requirements)
+        known = {
+            "filter_cutoff_hz", "filter_order", "reconstruction_cutoff_hz", "anti_aliasing_cutoff_hz",
+            "shunt_inductance", "shunt_resistance", "shunt", "sensor_noise_density", "payload_on",
+        }
+        unknown = set(req) - known
+        if unknown:
+            raise ValueError(f"unknown stage requirement(s) {sorted(unknown)}; known: {sorted(known)}")
+        if "filter_cutoff_hz" in req or "filter_order" in req:
+            base = self._chain.anti_aliasing or self._chain.reconstruction or FilterConfig()
+            order = int(req.get("filter_order", base.order))
+            self.set_filter(order, float(req.get("filter_cutoff_hz", base.cutoff_hz)))
+        per_filter = (("reconstruction_cutoff_hz", "reconstruction"), ("anti_aliasing_cutoff_hz", "anti_aliasing"))
+        for key, which in per_filter:
+            if key in req:
+                current = getattr(self._chain, which) or FilterConfig()
+                self.set_filter(current.order, float(req[key]), which=which)
+        if "shunt" in req:
+            self.set_shunt(req["shunt"])
+        elif "shunt_inductance" in req or "shunt_resistance" in req:
+            if not ("shunt_inductance" in req and "shunt_resistance" in req):
+                raise ValueError("shunt_inductance and shunt_resistance must be given together (3.36)")
+            self.set_shunt(ShuntConfig(float(req["shunt_inductance"]), float(req["shunt_resistance"])))
+        if "sensor_noise_density" in req:
+            self.set_sensor_noise_density(float(req["sensor_noise_density"]))
+        if "payload_on" in req:
+            self.set_payload(bool(req["payload_on"]))
+
+    def set_input_nonlinearities(self, nonlinearities: Sequence[InputNonlinearity]) -> None:
+        """Replace the input non-linearities (hysteresis/creep) that produce d_u."""
+        for nl in nonlinearities:
+            if not isinstance(nl, InputNonlinearity):
+                raise ValueError(f"{type(nl).__name__} lacks reset()/step(u_a, dt) of InputNonlinearity")
+        self._nonlinearities = list(nonlinearities)
+
+    def set_nonlinearity_enabled(self, enabled: bool) -> None:
+        """Switch the input non-linearities on or off (off: d_u from them is 0)."""
+        self._nl_enabled = bool(enabled)
+
+    def set_input_disturbance(self, disturbance: Disturbance | None) -> None:
+        """Injected d_u[k] (V) added to u_a (3.1)."""
+        self._input_disturbance = disturbance
+
+    def set_output_disturbance(self, disturbance: Disturbance | None) -> None:
+        """Environmental displacement d_w[k] (m) added to w (seen by the sensor and in the truth)."""
+        self._output_disturbance = disturbance
+
+    def reset(self) -> None:
+        """Zero the dynamic state, counters and time; restart the noise streams from the seed.
+
+        Structural settings made at run time (filters, shunt, payload) are kept.
+        """
+        self._install(self._system, np.zeros(self._system.n_states))
+        self._make_converters()
+        for nl in self._nonlinearities:
+            nl.reset()
+        for dist in (self._input_disturbance, self._output_disturbance):
+            if dist is not None:
+                dist.reset()
+        self.k = 0
+        self._amp_saturations = 0
+        self._last, self._last_k = None, -1
+
+    def _rebuild(self, model: ModalModel, chain: SignalChainConfig, changed_filters: Sequence[str]) -> None:
+        old, xu_old = self._system, self._xu.copy()
+        n_old = old.n_states
+        x_old, u_old = xu_old[:n_old], xu_old[n_old:]
+        new = build_analog_system(model, chain)
+        x = np.zeros(new.n_states)
+        changed_slices = {s for f in changed_filters for s in _FILTER_SLICES[f]}
+        for name, sl in new.slices.items():
+            osl = old.slices[name]
+            size = sl.stop - sl.start
+            if size == 0:
+                continue
+            if name in changed_slices:
+                key = "reconstruction" if name == "reconstruction" else name
+                c_row, d_row = old.filter_outputs[key]
+                y = float(c_row @ x_old + d_row @ u_old)
+                filt = chain.reconstruction if name == "reconstruction" else chain.anti_aliasing
+                assert filt is not None
+                af, bf, _, _ = butterworth_matrices(filt.order, filt.cutoff_hz)
+                x[sl] = -np.linalg.solve(af, bf[:, 0]) * y  # at rest at its present output
+            elif name == "modal":
+                x[sl] = _map_modal_state(old.model, x_old[osl], model)
+            elif name == "shunt" and osl.stop - osl.start == 0:
+                x[sl.start] = float(old.c[OUT["charge"]] @ x_old + old.d[OUT["charge"]] @ u_old)  # q continuous
+            elif osl.stop - osl.start == size:
+                x[sl] = x_old[osl]
+            elif name == "shunt":
+                x[sl.start] = x_old[osl.start]  # keep q, current restarts at 0
+        self._chain = chain
+        self._install(new, x, u_old)
+        self._last, self._last_k = None, -1
+
+    # -- inspection --------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """t_k = k / fs, s."""
+        return self.k * self.dt
+
+    @property
+    def chain(self) -> SignalChainConfig:
+        """The signal chain as currently set (filters, shunt, noise)."""
+        return self._chain
+
+    @property
+    def model(self) -> ModalModel:
+        """The active modal model (depends on the payload)."""
+        return self._system.model
+
+    @property
+    def payload_on(self) -> bool:
+        """Whether the payload is attached."""
+        return self._payload_on
+
+    @property
+    def config(self) -> StageConfig:
+        """The current configuration as a StageConfig."""
+        return replace(self._initial_config, chain=self._chain, payload_on=self._payload_on)
+
+    @property
+    def analog_system(self) -> AnalogSystem:
+        """The continuous linear system being integrated."""
+        return self._system
+
+    def discrete(self) -> DiscreteStage:
+        """The ZOH matrices at the sample rate (for a compiled loop)."""
+        return self._discrete
+
+    @property
+    def state(self) -> FloatArray:
+        """A copy of the continuous state vector x."""
+        return self._xu[: self._n].copy()
+
+    def physical_state(self) -> tuple[float, float]:
+        """(w, dw/dt) of the structure, m and m/s."""
+        y = self._cd @ self._xu
+        return float(y[OUT["true_displacement"]]), float(y[OUT["velocity"]])
+
+    def counters(self) -> StageCounters:
+        """Saturation counts since reset."""
+        return StageCounters(
+            dac_saturations=self._dac.saturations,
+            amplifier_saturations=self._amp_saturations,
+            adc_saturations=self._adc.saturations,
+            force_adc_saturations=self._force_adc.saturations if self._force_adc is not None else 0,
+        )
+
+    def plant_lti(self, channels: Sequence[str] = ("displacement",), **kwargs: Any) -> control.StateSpace:
+        """G_p (fig. 3.3) of the stage as currently set (filters, shunt, payload)."""
+        kwargs.setdefault("payload_on", self._payload_on)
+        kwargs.setdefault("chain", self._chain)
+        return plant_lti(self._initial_config, channels, **kwargs)
+
+
+def _map_modal_state(old: ModalModel, x_old: FloatArray, new: ModalModel) -> FloatArray:
+    """Modal state of `new` with the same w = sum x_i and dw/dt = sum xdot_i as `x_old`."""
+    if old.n_modes == new.n_modes:
+        return x_old.copy()
+    w = float(np.sum(x_old[0::2]))
+    v = float(np.sum(x_old[1::2]))
+    shares = np.array([m.static_gain for m in new.modes])
+    shares = shares / shares.sum() if shares.sum() != 0 else np.full(new.n_modes, 1.0 / new.n_modes)
+    x = np.zeros(new.n_states)
+    x[0::2] = w * shares
+    x[1::2] = v * shares
+    return x
