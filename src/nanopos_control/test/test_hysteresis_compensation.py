@@ -125,3 +125,19 @@ def test_set_params_keeps_state_and_reset_restores_initial_estimates() -> None:
     law.reset()
     assert law.estimates()["alpha"] == pytest.approx(p.initial_alpha)
     assert law.estimates()["eta_h"] == 0.0
+
+
+def test_creep_compensation_law_inverts_the_stage_creep() -> None:
+    from nanopos_control.laws.creep_compensation import CreepCompensation, CreepCompensationParams
+    from nanopos_plant.models.creep import Creep, CreepParams
+
+    creep_params = CreepParams.from_fractions((0.02, 0.03), (0.1, 2.0))
+    gain, fs = 0.15e-6, 1e3
+    law = CreepCompensation(CreepCompensationParams(gain, creep_params), fs)
+    creep = Creep(creep_params)
+    w = []
+    for _ in range(4000):
+        u = law.step(ReferenceSample(1e-6), StageSample(0.0))
+        w.append(gain * (u + creep.step(u, 1 / fs)))
+    # Tustin inverse vs exact-ZOH creep: mismatch O((dt/τ)²) of the 5 % creep, settled after 4 s
+    assert np.max(np.abs(np.array(w[10:]) - 1e-6)) < 2e-9

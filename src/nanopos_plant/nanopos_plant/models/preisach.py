@@ -112,16 +112,20 @@ def fit_weights(
     reversible: bool = True,
     linear_gain: float = 0.15e-6,
     rcond: float = 1e-10,
+    first_sample: int = 0,
 ) -> PreisachParams:
     """Least-squares cell weights b_μ = A_u⁺ (c_η − η_0) from samples of u (V) and η (m), (C.5)–(C.7).
 
-    With `reversible` a column u is added to A_u for the reversible gain c_r.
+    With `reversible` a column u is added to A_u for the reversible gain c_r. Rows before
+    `first_sample` only set the relay history (e.g. a transient from the virgin state that the
+    Preisach model cannot represent) and are left out of the fit.
     """
     uu = np.asarray(u, dtype=float)
     c_eta = np.asarray(eta, dtype=float) - offset  # c_η − η_0 (C.7)
     a_u = relay_states(uu, u_min, u_max, levels)  # the cell areas are folded into the weights
     if reversible:
         a_u = np.column_stack([a_u, uu])
+    a_u, c_eta = a_u[first_sample:], c_eta[first_sample:]
     scale = np.max(np.abs(c_eta)) or 1.0
     solution, *_ = np.linalg.lstsq(a_u, c_eta / scale, rcond=rcond)  # pseudo-inverse (C.7)
     solution = solution * scale
@@ -148,7 +152,7 @@ def fit_to_coleman_hodgdon(
     u_all = np.concatenate([warm, u])
     eta = simulate(params, u_all)
     span = 1.05 * u_amplitude
-    return fit_weights(u_all, eta, -span, span, levels, linear_gain=params.gain)
+    return fit_weights(u_all, eta, -span, span, levels, linear_gain=params.gain, first_sample=samples)
 
 
 class Preisach:
