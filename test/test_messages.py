@@ -5,6 +5,8 @@ import pytest
 
 pytest.importorskip("nanopos_msgs", reason="nanopos_msgs is built by `make setup`")
 
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
 from nanopos_msgs.msg import (  # noqa: E402
     ActuationFrame,
     HysteresisState,
@@ -15,7 +17,6 @@ from nanopos_msgs.msg import (  # noqa: E402
     StageMeasurementFrame,
 )
 from nanopos_msgs.srv import RequestStageEvent  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 N = 100
 

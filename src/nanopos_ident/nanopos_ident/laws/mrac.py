@@ -404,18 +404,26 @@ class ModelReferenceAdaptiveControl:
                 self._flag("error", f"adaptive law blew up (normalised trace of R = {normalised_trace:.3g}): "
                                     "restarted from the parameters in use")
             else:
-                gains = self._map(est.theta)
-                if isinstance(gains, str):
+                est_status = est.status
+                rejected_now = est_status.rejected_samples > self._status.rejected_samples
+                projected_now = est_status.projected_samples > self._status.projected_samples
+                if rejected_now:
                     self._rejected_updates += 1
-                    self._flag("error", f"θ_p → θ̄_c refused, last good law kept: {gains}")
+                    self._flag("error", f"adaptive law numerically unstable ({est_status.reason}); "
+                                        "control law keeps its last good parameters")
+                elif projected_now:
+                    self._rejected_updates += 1
+                    self._flag("warn", f"estimate projected to its bounds ({est_status.reason}); "
+                                       "control law keeps its last good parameters")
                 else:
-                    self._gains = gains
-                    self._updates += 1
+                    gains = self._map(est.theta)
+                    if isinstance(gains, str):
+                        self._rejected_updates += 1
+                        self._flag("error", f"θ_p → θ̄_c refused, last good law kept: {gains}")
+                    else:
+                        self._gains = gains
+                        self._updates += 1
             est_status = est.status
-            if est_status.rejected_samples > self._status.rejected_samples:
-                self._flag("error", f"adaptive law: {est_status.reason}")
-            elif est_status.projected_samples > self._status.projected_samples:
-                self._flag("warn", f"estimate projected to its bounds: {est_status.reason}")
             projected, rejected = est_status.projected_samples, est_status.rejected_samples
         else:
             projected = rejected = 0
