@@ -29,7 +29,9 @@ is rejected and the last good estimate kept (error); a blown-up information matr
 normalised trace far above the bound 1/κ_f that (D.6) implies) restarts the adaptive law from
 the parameters the control law is using (error); a failed map (singular (E.6), non-finite
 θ̄_c, ill-posed algebraic loop) keeps the last good θ̄_c (error). A non-finite measurement holds
-the last command and leaves every state untouched (error). `status` says which, and why.
+the last command and leaves every state untouched (error). A command beyond `command_limit_v`
+(a diverging loop) holds the last command and restarts the law and the adaptive law from theta0
+(error). `status` says which, and why.
 """
 from __future__ import annotations
 
@@ -38,6 +40,8 @@ from dataclasses import dataclass, field, replace
 
 import control
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_control.laws.model_reference import (
     PLANT_ORDER,
     ModelReferenceDesign,
@@ -49,7 +53,6 @@ from nanopos_ident.laws.prefilters import Chapter6PrefilterParams, signal_chain_
 from nanopos_ident.laws.projection import ParameterBounds
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RegressorFilter, gain_matrix_to_si
 from nanopos_plant.models.samples import ReferenceSample, StageSample
-from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -86,6 +89,7 @@ class MracParams:
     adaptive: bool = True  # False: fixed-parameter MRC with θ_p = theta0
     controller_update_samples: int = 40  # θ_p → θ̄_c every N samples (0: only on update_controller())
     length_unit: float = MICROMETRE  # length unit of the thesis tuning Γ, α_0 (µm)
+    command_limit_v: float = 1e3  # |u| beyond this means the loop diverged (amplifier limit is 110 V)
 
     def validated(self) -> MracParams:
         """Self, or ValueError naming the field, the value and the equation."""
@@ -103,6 +107,7 @@ class MracParams:
             ("forgetting_factor", "(D.5)"),
             ("alpha0", "(D.6)"),
             ("length_unit", "§6.4.2"),
+            ("command_limit_v", "(E.1)"),
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -350,8 +355,8 @@ class ModelReferenceAdaptiveControl:
         x = self._x
         v = (float(g.w_x @ x) + g.w_y * y + g.c0 * r) / g.den  # (E.1)
         u = float(self._cd[-1] @ x + self._dd[-1, 0] * v)  # u = (1/s) v (§6.4.1)
-        if not (math.isfinite(v) and math.isfinite(u)):
-            self._flag("error", "non-finite control signal: command held, filter state kept")
+        if not (math.isfinite(v) and math.isfinite(u) and abs(u) <= self._params.command_limit_v):
+            self._recover(u)
             return self._u_last
         self._x = self._ad @ x + self._bd[:, 0] * v + self._bd[:, 1] * y
         self._u_last = u
@@ -368,6 +373,21 @@ class ModelReferenceAdaptiveControl:
         if n_update and self._k % n_update == 0:
             self.update_controller()
         return u
+
+    def _recover(self, u: float) -> None:
+        """The loop diverged: back to the nominal law at theta0, bank restarted holding the command."""
+        theta0 = np.asarray(self._params.theta0, dtype=float)
+        nominal = self._map(theta0)
+        if not isinstance(nominal, str):
+            self._gains = nominal
+        self._x = np.zeros(self._ad.shape[0])
+        # integrator state chosen so that u (= C x + D v with v = 0 at x = 0) equals the held command
+        self._x[-1] = self._u_last / self._cd[-1, -1]
+        self._n_buf = 0
+        self._regressor.reset()
+        self._estimator.reset(theta0=theta0)
+        self._flag("error", f"control signal diverged (u = {u:.3g} V, limit {self._params.command_limit_v:g} V): "
+                            "command held, law and adaptive law restarted from theta0")
 
     def _flush(self) -> None:
         """Run the buffered (u_k, y_k) through the regressor filters and the adaptive law (D.5)–(D.6)."""
