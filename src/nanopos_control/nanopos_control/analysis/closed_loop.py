@@ -26,6 +26,7 @@ from typing import Any
 
 import control
 import numpy as np
+import scipy.linalg
 
 CONTROL_INPUT = "u"  # controller output, V (u_a scale)
 DISTURBANCE_INPUT = "d_u"  # input disturbance at the actuator, V (3.1)
@@ -222,6 +223,26 @@ class ClosedLoop:
         return out
 
 
+def balanced(sys: control.StateSpace) -> control.StateSpace:
+    """The same system after a diagonal similarity scaling that balances A (scipy
+    `matrix_balance`, no permutation); signal names are kept.
+
+    SI closed loops mix states of ~1e-8 m with controller states of ~1 V and gains up to ~1e14;
+    unbalanced, python-control's frequency evaluation of such a loop loses all accuracy (the
+    IFF loop of Table 3.4 came out 40 dB low). Balancing makes every later step well scaled.
+    """
+    a = np.asarray(sys.A, dtype=float)
+    if a.size == 0:
+        return sys
+    _, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+    a = a * (1.0 / scale)[:, None] * scale[None, :]
+    b = np.asarray(sys.B, dtype=float) / scale[:, None]
+    c = np.asarray(sys.C, dtype=float) * scale[None, :]
+    return control.ss(
+        a, b, c, np.asarray(sys.D, dtype=float), inputs=list(sys.input_labels), outputs=list(sys.output_labels)
+    )
+
+
 def _law_lti(law: Any) -> tuple[control.StateSpace, tuple[str, ...]]:
     channels = tuple(law.measurement_channels)
     k = control.ss(law.controller_lti())
@@ -261,12 +282,12 @@ def close_loop(law: Any, plant: Any) -> ClosedLoop:
     inputs = ["r", DISTURBANCE_INPUT, *lp.noise_inputs]
     outputs = [TRUE_DISPLACEMENT, CONTROL_INPUT, *lp.channels]
     plant_sys = control.ss(lp.system, name="plant")
-    system = control.interconnect(
-        [k, plant_sys], inplist=inputs, outlist=outputs, inputs=inputs, outputs=outputs
+    system = balanced(
+        control.interconnect([k, plant_sys], inplist=inputs, outlist=outputs, inputs=inputs, outputs=outputs)
     )
     # loop gain at u: L = −K_y P_y (the law adds its feedback with its own sign)
     out_idx = [list(lp.system.output_labels).index(c) for c in channels]
     p_y = control.ss(lp.system[out_idx, 0])
     k_y = control.ss(k[0, 1:])
-    loop_gain = control.ss(-(k_y * p_y))
+    loop_gain = balanced(control.ss(-(k_y * p_y)))
     return ClosedLoop(plant=lp, controller=k, system=system, loop_gain=loop_gain, law_channels=channels)

@@ -55,17 +55,17 @@ class IntegralForceFeedback(ParametrisedLaw[IntegralForceFeedbackParams]):
     def controller_lti(self) -> control.StateSpace:
         p = self.params
         k_i, lam, w_f = p.integral_gain, p.force_scale, p.split_frequency
-        # states: ξ = u_a (integrator, gain in B), x_lp = W_lp y_w (3.28), x_f = W_lp v_f, so that
-        # W_hp v_f = v_f − x_f (3.29, W_lp + W_hp = 1)
+        # states (all in V, so A stays well scaled): ξ = u_a (integrator), x_lp = k_i W_lp y_w
+        # (3.28), x_f = k_i λ W_lp v_f, so that k_i λ W_hp v_f = k_i λ v_f − x_f (3.29, W_lp + W_hp = 1)
         a = [
-            [0.0, -k_i, -k_i * lam],  # ξ' = k_i (r − x_lp + λ (v_f − x_f)), (3.27), (3.33)
+            [0.0, -1.0, -1.0],  # ξ' = k_i (r − W_lp y_w + λ W_hp v_f), (3.27), (3.33)
             [0.0, -w_f, 0.0],  # (3.28)
             [0.0, 0.0, -w_f],  # (3.29)
         ]
         b = [
             [k_i, 0.0, k_i * lam],
-            [0.0, w_f, 0.0],
-            [0.0, 0.0, w_f],
+            [0.0, w_f * k_i, 0.0],
+            [0.0, 0.0, w_f * k_i * lam],
         ]
         c = [[1.0, 0.0, 0.0]]
         return control.ss(a, b, c, [[0.0, 0.0, 0.0]])

@@ -39,8 +39,9 @@ class IntegralResonantControl(ParametrisedLaw[IntegralResonantControlParams]):
     def controller_lti(self) -> control.StateSpace:
         p = self.params
         k_d, d_f, k_t = p.damping_gain, p.feedthrough, p.tracking_gain
-        # states: ξ = C_t (r − y) (3.24); x with u_a = −x, x' = −k_d D_f x + k_d v, v = ξ − y (3.23)
-        a = [[0.0, 0.0], [k_d, -k_d * d_f]]
-        b = [[-k_t, k_t], [0.0, -k_d]]
-        c = [[0.0, -1.0]]
+        # states: ξ = C_t (r − y) (3.24), in m; x = C_d v / (−k_d) (3.23), with v = ξ − y:
+        # x' = −k_d D_f x + v, u_a = −k_d x (the gain in C keeps A well scaled for Tustin)
+        a = [[0.0, 0.0], [1.0, -k_d * d_f]]
+        b = [[-k_t, k_t], [0.0, -1.0]]
+        c = [[0.0, -k_d]]
         return control.ss(a, b, c, [[0.0, 0.0]])

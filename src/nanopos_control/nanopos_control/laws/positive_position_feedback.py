@@ -48,16 +48,18 @@ class PositivePositionFeedback(ParametrisedLaw[PositivePositionFeedbackParams]):
     def controller_lti(self) -> control.StateSpace:
         p = self.params
         k_d, z_d, w_d, k_t = p.damping_gain, p.damping_ratio, p.damping_frequency, p.tracking_gain
-        # states: ξ = C_t (r − y) (3.19); x1, x2 of C_d (3.18) with u_a = −x1, fed by v = ξ − y
+        # states: ξ = C_t (r − y) (3.19), in m; x1, x2 of C_d (3.18) scaled so every entry of A is
+        # of order ω_d (the SI gains ~1e14 would make the Tustin solve ill-conditioned):
+        # x1' = ω x2, x2' = −ω x1 − 2ζω x2 + ω v, v = ξ − y, u_a = −(k_d/ω²) x1
         a = [
             [0.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [k_d, -(w_d**2), -2.0 * z_d * w_d],  # (3.18): x1'' + 2ζω x1' + ω² x1 = k_d v
+            [0.0, 0.0, w_d],
+            [w_d, -w_d, -2.0 * z_d * w_d],  # (3.18) with the input v = ξ − y
         ]
         b = [
             [-k_t, k_t],  # ξ' = −k_t (r − y), (3.19)
             [0.0, 0.0],
-            [0.0, -k_d],  # the −y of v = C_t(r − y) − y, fig. 3.8
+            [0.0, -w_d],  # the −y of v = C_t(r − y) − y, fig. 3.8
         ]
-        c = [[0.0, -1.0, 0.0]]  # u_a = C_d v = −x1 (the negative gain of (3.18))
+        c = [[0.0, -k_d / w_d**2, 0.0]]  # u_a = C_d v: the negative gain of (3.18)
         return control.ss(a, b, c, [[0.0, 0.0]])

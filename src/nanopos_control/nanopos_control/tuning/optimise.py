@@ -1,0 +1,298 @@
+"""Tuning of the chapter-3 schemes, thesis §3.3.3 and (3.48).
+
+`tune(scheme, plant)` solves (3.15): minimise the flatness cost J = ‖1 − |T(jω)|‖₂ of (3.14)
+subject to closed-loop stability (and γ_s < 1 when uncertainty weights are given), by a coarse
+grid search over the scheme's bounds followed by Nelder–Mead (scipy) in log-parameters from
+the best grid point. Constraint violations are penalised (J_pen = 1e3 + …), so the simplex is
+pushed back into the feasible set. `minmax_real_cutoff` solves (3.48).
+
+The frequency grid of J is not stated in the thesis; ours is `cost_frequencies_hz()`:
+300 log-spaced points from 1 Hz to the Nyquist frequency of the stage's sample rate.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import NDArray
+
+from nanopos_control.analysis.closed_loop import LoopPlant, close_loop
+from nanopos_control.analysis.measures import (
+    LoopMeasures,
+    flatness_cost,
+    frequency_response,
+    loop_measures,
+    robust_stability_gamma,
+)
+from nanopos_control.analysis.stage import loop_plant
+from nanopos_control.tuning.registry import Scheme, _preset, get_scheme
+
+FloatArray = NDArray[np.float64]
+INFEASIBLE = 1e3  # penalty floor: far above any J on a 300-point grid (J ≤ √300 ≈ 17 for |T| ≤ 2)
+
+
+def cost_frequencies_hz(sample_rate_hz: float, points: int = 300) -> FloatArray:
+    """The grid of J (3.14): log-spaced, 1 Hz to fs/2 (our choice; the thesis states none)."""
+    return np.logspace(0.0, math.log10(sample_rate_hz / 2.0), points)
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    """The optimum of one tuning run (all values in SI, as in the params dataclass)."""
+
+    scheme: str
+    plant: str
+    params: Any  # the validated params dataclass
+    values: dict[str, float]  # tuned fields by name
+    cost: float  # J (3.14) at the optimum
+    measures: LoopMeasures
+    seconds: float
+    evaluations: int
+    method: str
+    history: tuple[tuple[dict[str, float], float], ...] = field(default=(), repr=False)
+
+    def as_json(self) -> dict[str, Any]:
+        """Plain-JSON summary (for `nanopos tune --json`)."""
+        m = self.measures
+        return {
+            "scheme": self.scheme,
+            "plant": self.plant,
+            "values": self.values,
+            "params": {k: float(v) for k, v in vars(self.params).items()},
+            "cost": self.cost,
+            "seconds": self.seconds,
+            "evaluations": self.evaluations,
+            "method": self.method,
+            "measures": {
+                "bandwidth_hz": m.bandwidth_hz,
+                "h2_noise": m.h2_noise,
+                "hinf_disturbance": m.hinf_disturbance,
+                "gain_margin_db": m.gain_margin_db,
+                "phase_margin_deg": m.phase_margin_deg,
+                "stable": m.stable,
+                "max_pole_real": m.max_pole_real,
+                "peak_t_db": m.peak_t_db,
+                "gamma_s": m.gamma_s,
+            },
+        }
+
+
+class FlatnessObjective:
+    """J(θ) of (3.14) with the constraints of (3.15) as penalties, for one scheme and stage.
+
+    Call with a dict of tuned values; infeasible points (unstable, γ_s ≥ 1, outside the bounds,
+    invalid params) cost ≥ INFEASIBLE, growing with the violation so a simplex can recover.
+    """
+
+    def __init__(
+        self,
+        scheme: Scheme,
+        preset: Any,
+        *,
+        frequencies_hz: FloatArray | None = None,
+        uncertainty: Mapping[str, Any] | None = None,
+        fixed: Mapping[str, float] | None = None,
+    ) -> None:
+        self.scheme = scheme
+        self.preset = preset
+        self.space = scheme.space(preset)
+        self.tunables = tuple(t for t in self.space.tunables if not fixed or t.name not in fixed)
+        self.fixed = {**self.space.fixed, **(fixed or {})}
+        self.sample_rate_hz = float(preset.sample_rate_hz)
+        self.frequencies_hz = (
+            frequencies_hz if frequencies_hz is not None else cost_frequencies_hz(self.sample_rate_hz)
+        )
+        self.uncertainty = uncertainty
+        self._plant: LoopPlant = loop_plant(preset)
+        self.evaluations = 0
+        self.history: list[tuple[dict[str, float], float]] = []
+
+    def law(self, values: Mapping[str, float]) -> Any:
+        params = self.scheme.params_class(**{**self.fixed, **values}).validated()
+        return self.scheme.law_class(params, self.sample_rate_hz)
+
+    def __call__(self, values: Mapping[str, float]) -> float:
+        self.evaluations += 1
+        cost = self._evaluate(values)
+        self.history.append((dict(values), cost))
+        return cost
+
+    def _evaluate(self, values: Mapping[str, float]) -> float:
+        excess = 0.0
+        for t in self.tunables:
+            v = values[t.name]
+            if v < t.lower:
+                excess += math.log10(t.lower / v) if v > 0 else 10.0
+            elif v > t.upper:
+                excess += math.log10(v / t.upper)
+        if excess > 0:
+            return INFEASIBLE * (1.0 + excess)
+        try:
+            law = self.law(values)
+            loop = close_loop(law, self._plant)
+        except (ValueError, np.linalg.LinAlgError):
+            return INFEASIBLE * 2.0
+        poles = loop.poles()
+        worst = float(np.max(poles.real))
+        if not worst < 0:  # (3.15): Re{λ_i} < 0
+            return INFEASIBLE * (1.0 + math.log1p(worst / (2.0 * math.pi)))
+        if self.uncertainty:
+            gamma = robust_stability_gamma(loop, self.uncertainty, self.frequencies_hz)
+            if not gamma < 1.0:  # (3.15): γ_s < 1
+                return INFEASIBLE * (1.0 + gamma)
+        return flatness_cost(frequency_response(loop.T, self.frequencies_hz), self.frequencies_hz)  # (3.14)
+
+    # -- log-parameter vector view for scipy -------------------------------------------------
+    def to_vector(self, values: Mapping[str, float]) -> FloatArray:
+        return np.array([math.log10(values[t.name]) if t.log_scale else values[t.name] for t in self.tunables])
+
+    def from_vector(self, x: Sequence[float]) -> dict[str, float]:
+        return {
+            t.name: float(10.0**xi) if t.log_scale else float(xi) for t, xi in zip(self.tunables, x, strict=True)
+        }
+
+
+def grid_search(
+    objective: FlatnessObjective, points_per_axis: int | Mapping[str, Sequence[float]] = 7
+) -> tuple[dict[str, float], float]:
+    """Exhaustive search over a grid of the tunables (log-spaced within the bounds by default,
+    or explicit values per field); returns (best values, best cost)."""
+    axes: list[Sequence[float]] = []
+    for t in objective.tunables:
+        if isinstance(points_per_axis, Mapping):
+            axes.append(list(points_per_axis[t.name]))
+        elif t.log_scale:
+            axes.append(list(np.logspace(math.log10(t.lower), math.log10(t.upper), points_per_axis)))
+        else:
+            axes.append(list(np.linspace(t.lower, t.upper, points_per_axis)))
+    best: tuple[dict[str, float], float] = ({}, math.inf)
+    for combo in itertools.product(*axes):
+        values = {t.name: float(v) for t, v in zip(objective.tunables, combo, strict=True)}
+        cost = objective(values)
+        if cost < best[1]:
+            best = (values, cost)
+    return best
+
+
+def nelder_mead(
+    objective: FlatnessObjective,
+    start: Mapping[str, float],
+    *,
+    max_evaluations: int = 600,
+    xatol: float = 1e-4,
+    fatol: float = 1e-6,
+) -> tuple[dict[str, float], float]:
+    """Nelder–Mead (scipy) in log10-parameters from `start`; returns (best values, best cost)."""
+    x0 = objective.to_vector(start)
+    res = scipy.optimize.minimize(
+        lambda x: objective(objective.from_vector(x)),
+        x0,
+        method="Nelder-Mead",
+        options={"maxfev": max_evaluations, "xatol": xatol, "fatol": fatol, "adaptive": len(x0) > 2},
+    )
+    return objective.from_vector(res.x), float(res.fun)
+
+
+def _default_grid_points(n: int) -> int:
+    return {1: 25, 2: 9, 3: 5, 4: 3}.get(n, 3)
+
+
+def tune(
+    scheme_name: str,
+    plant: Any = "table_3_1",
+    *,
+    method: str = "grid+nelder-mead",
+    grid_points: int | Mapping[str, Sequence[float]] | None = None,
+    start: Mapping[str, float] | None = None,
+    fixed: Mapping[str, float] | None = None,
+    uncertainty: Mapping[str, Any] | None = None,
+    frequencies_hz: FloatArray | None = None,
+    max_evaluations: int = 600,
+) -> TuningResult:
+    """Tune `scheme_name` ("integral", "ppf", "irc", "iff", "psd", "di", "mrc") on `plant`.
+
+    method: "grid+nelder-mead" (default: coarse grid over the bounds, then Nelder–Mead from the
+    best point), "nelder-mead" (from `start` or the scheme's physics-based initial point) or
+    "grid". `fixed` pins fields (e.g. {"filter_cutoff_hz": 2150.0}); `uncertainty` maps channels
+    to multiplicative weights and adds γ_s < 1 to the constraints of (3.15).
+    """
+    t0 = time.perf_counter()
+    scheme = get_scheme(scheme_name)
+    preset = _preset(plant)
+    objective = FlatnessObjective(
+        scheme, preset, frequencies_hz=frequencies_hz, uncertainty=uncertainty, fixed=fixed
+    )
+    if not objective.tunables:
+        raise ValueError(f"nothing to tune: every field of {scheme_name} is fixed")
+    initial = {t.name: t.initial for t in objective.tunables}
+    if start:
+        initial.update({k: v for k, v in start.items() if k in initial})
+    if method == "nelder-mead":
+        values, cost = nelder_mead(objective, initial, max_evaluations=max_evaluations)
+    elif method in ("grid", "grid+nelder-mead"):
+        pts = grid_points if grid_points is not None else _default_grid_points(len(objective.tunables))
+        values, cost = grid_search(objective, pts)
+        init_cost = objective(initial)
+        if init_cost < cost:
+            values, cost = initial, init_cost
+        if method == "grid+nelder-mead":
+            values, cost = nelder_mead(objective, values, max_evaluations=max_evaluations)
+    else:
+        raise ValueError(f"unknown method {method!r}; use 'grid+nelder-mead', 'nelder-mead' or 'grid'")
+    if cost >= INFEASIBLE:
+        raise ValueError(f"no stable tuning of {scheme_name} found on {preset.name} within the bounds")
+    law = objective.law(values)
+    measures = loop_measures(law, objective._plant, uncertainty=uncertainty, frequencies_hz=None)
+    return TuningResult(
+        scheme=scheme_name,
+        plant=preset.name,
+        params=law.params,
+        values=values,
+        cost=cost,
+        measures=measures,
+        seconds=time.perf_counter() - t0,
+        evaluations=objective.evaluations,
+        method=method,
+        history=tuple(objective.history),
+    )
+
+
+def minmax_real_cutoff(
+    plant: Any = "table_3_1",
+    integral_gain: float | None = None,
+    bounds_hz: tuple[float, float] | None = None,
+    *,
+    include_instrumentation: bool = False,
+) -> tuple[float, float]:
+    """(3.48): the W_r = W_a cut-off (Hz) minimising the largest real part of the closed-loop
+    poles of DI control, with the integral gain fixed (default k_i* of (3.16), as in fig. 3.15).
+
+    Returns (cut-off in Hz, the minimised max Re λ in rad/s). The thesis evaluates (3.48) on
+    G_d with C(s), F(s) of (3.46)–(3.47) only, so the amplifier and sensor bandwidths are left
+    out by default. A coarse scan locates the basin, a bounded scalar search refines it.
+    """
+    from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
+    from nanopos_control.tuning.registry import dominant_integral_limit, dominant_mode
+
+    preset = _preset(plant)
+    k_i = integral_gain if integral_gain is not None else dominant_integral_limit(preset)
+    f2 = dominant_mode(preset).natural_frequency / (2.0 * math.pi)
+    lo, hi = bounds_hz if bounds_hz is not None else (0.1 * f2, min(10.0 * f2, 0.45 * preset.sample_rate_hz))
+    base = loop_plant(preset, include_instrumentation=include_instrumentation)
+
+    def max_real(cutoff_hz: float) -> float:
+        law = DampingIntegral(DampingIntegralParams(k_i, float(cutoff_hz)), preset.sample_rate_hz)
+        return float(np.max(close_loop(law, base).poles().real))  # max Re λ of A(ω_c), (3.48)
+
+    scan = np.logspace(math.log10(lo), math.log10(hi), 80)
+    vals = np.array([max_real(f) for f in scan])
+    k = int(np.argmin(vals))
+    a, b = scan[max(k - 1, 0)], scan[min(k + 1, len(scan) - 1)]
+    res = scipy.optimize.minimize_scalar(max_real, bounds=(a, b), method="bounded", options={"xatol": 1e-3})
+    return float(res.x), float(res.fun)
