@@ -634,7 +634,8 @@ def plant_lti(
     sensor bandwidth and W_a. The displacement channel is the ADC reading scaled back to metres
     (m/V); force_voltage is v_f after W_a (V/V); charge (C/V), shunt_voltage, applied_voltage and
     true_displacement are the unfiltered physical signals. Quantisation, saturation and the ZOH are
-    not part of G_p.
+    not part of G_p. The realisation is diagonally balanced for accuracy, so its states are
+    scaled copies of the stage's (use `build_analog_system` for the physical states).
 
     `filter_cutoff_hz` / `filter_order` override both W_r and W_a (DI sets the cut-off, (3.45));
     `payload_on` picks the model; `inputs` may add "d_u" (input disturbance at u_a, (3.12)), "n_y"
@@ -677,4 +678,12 @@ def plant_lti(
     b = np.column_stack([system.b[:, j] * s for j, s in cols])
     c = np.vstack([system.c[i] * s for i, s in rows])
     d = np.array([[system.d[i, j] * si * sj for j, sj in cols] for i, si in rows])
-    return control.ss(system.a, b, c, d, inputs=list(inputs), outputs=list(channels))
+    # diagonal similarity scaling: the states span 1e-8 m .. 1e2 V, and frequency responses of
+    # the unscaled realisation lose ~9 digits in control/slycot; scaled they are exact to rounding
+    a = system.a
+    if a.shape[0] > 0:
+        _, (scale, _) = scipy.linalg.matrix_balance(a, permute=False, separate=True)
+        a = (a * scale[None, :]) / scale[:, None]
+        b = b / scale[:, None]
+        c = c * scale[None, :]
+    return control.ss(a, b, c, d, inputs=list(inputs), outputs=list(channels))
