@@ -166,6 +166,15 @@ class NanoposNode(Node):
             1.0, self.publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # -- parameters ---------------------------------------------------------------------
+    def declare_specs(self, specs: Sequence[ParameterSpec]) -> None:
+        """Declare more parameters after construction (e.g. defaults that depend on a preset
+        chosen by an earlier, read-only parameter). Call `validate_parameters` afterwards."""
+        for spec in specs:
+            if spec.name in self._specs:
+                raise ValueError(f"parameter {spec.name} is declared twice")
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            self._specs[spec.name] = spec
+
     def parameter_values(self) -> dict[str, Any]:
         """Current values of this node's declared parameters (the specs)."""
         return {name: self.get_parameter(name).value for name in self._specs}

@@ -1,0 +1,77 @@
+"""Topic and service names and their QoS, in one place for every nanopos node.
+
+Names live in the axis namespace (ARCHITECTURE.md "Time, sampling and loop closure"):
+`/<axis>/reference`, `/<axis>/measurement`, `/<axis>/actuation`, `/<axis>/loop_statistics`,
+`/<axis>/stage_events`, the stage's service `/<axis>/request_stage_event`, and the one-sample
+lockstep exchange of the distributed mode `/<axis>/lockstep/measurement` (y_k, stage → controllers)
+and `/<axis>/lockstep/actuation` (u_k, controllers → stage). `/clock` is global.
+
+QoS:
+- frames (reference, measurement, actuation): reliable, keep-last 100 — a subscriber may fall
+  behind by 100 frames (0.1 s of simulated time at 1 kHz frames) without losing one. Reference
+  frames are also transient-local: the trajectory node publishes ahead of the loop, and a
+  controller that joins late still gets the frames it needs.
+- lockstep: reliable, keep-last 1000 — at most a few samples are in flight, but a burst of
+  late messages must never be dropped (a dropped u_k would stall the loop until the watchdog).
+- loop statistics: reliable, keep-last 10. Stage events: reliable, transient-local, keep-last 50,
+  so a recorder started later still sees the events that shaped the run.
+- /clock: reliable, keep-last 1 (compatible with rclpy's best-effort TimeSource subscription).
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+REFERENCE = "reference"
+MEASUREMENT = "measurement"
+ACTUATION = "actuation"
+LOOP_STATISTICS = "loop_statistics"
+STAGE_EVENTS = "stage_events"
+REQUEST_STAGE_EVENT = "request_stage_event"
+LOCKSTEP_MEASUREMENT = "lockstep/measurement"
+LOCKSTEP_ACTUATION = "lockstep/actuation"
+CLOCK = "/clock"
+
+FRAME_DEPTH = 100
+LOCKSTEP_DEPTH = 1000
+
+
+def axis_topic(axis: str, name: str) -> str:
+    """The absolute topic name of `name` in the namespace of `axis` (e.g. /x/measurement)."""
+    axis = axis.strip("/")
+    if not axis:
+        raise ValueError("axis must be a non-empty name such as 'x'")
+    return f"/{axis}/{name}"
+
+
+def frame_qos() -> QoSProfile:
+    """Measurement and actuation frames."""
+    return QoSProfile(depth=FRAME_DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def reference_qos() -> QoSProfile:
+    """Reference frames: published ahead, kept for late joiners."""
+    return QoSProfile(depth=FRAME_DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def lockstep_qos() -> QoSProfile:
+    """One-sample exchange of the distributed mode."""
+    return QoSProfile(depth=LOCKSTEP_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def statistics_qos() -> QoSProfile:
+    """Loop statistics, once per frame."""
+    return QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def events_qos() -> QoSProfile:
+    """Stage events, kept for late joiners."""
+    return QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def clock_qos() -> QoSProfile:
+    """/clock."""
+    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
