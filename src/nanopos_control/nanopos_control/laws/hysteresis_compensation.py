@@ -31,10 +31,11 @@ from dataclasses import dataclass, fields
 
 import control
 import numpy as np
-from nanopos_plant.models.hysteresis import ColemanHodgdonParams
-from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, ReferenceSample, StageSample
 from scipy.signal import bilinear
 from scipy.special import lambertw
+
+from nanopos_plant.models.hysteresis import ColemanHodgdonParams
+from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, ReferenceSample, StageSample
 
 _UM = 1e6  # µm per m, internal displacement unit of the estimators
 
@@ -53,13 +54,14 @@ class HysteresisCompensationParams:
     filter_cutoff_hz: float = 2500.0  # W_p first-order low-pass (§2.5)
     highpass_cutoff_hz: float = 0.0  # identical high-pass on z̄ and φ̄ against a bias (§2.5); 0 = off
     forgetting_rate: float = 2.0  # κ_f, 1/s (D.3)
-    initial_covariance: float = 1e-2  # P(0) = p_0 I for the scaled θ (D.3)
-    covariance_limit: float = 3e-2  # R_0 on trace P (D.1)
+    initial_covariance: float = 1e-4  # P(0) = p_0 I for the scaled θ (D.3)
+    covariance_limit: float = 3e-4  # R_0 on trace P (D.1)
     gain_forgetting_rate: float = 1.0  # κ_f of the K̂ estimator, 1/s
     gain_initial_covariance: float = 1.0  # P_K(0), relative (µm-based units)
     integral_gain: float = 0.0  # k_i, V m⁻¹ s⁻¹ (2.37); 0 = pure feed-forward
     measurement_channel: str = "displacement"  # w as measured (StageSample field)
     voltage_derivative: str = "difference"  # u̇ in φ: "analytic" from ṙ (§2.5) or "difference" of u_a
+    parameter_smoothing_s: float = 0.1  # τ of the first-order lag from θ̂ to the compensator, s
 
     def validated(self) -> HysteresisCompensationParams:
         """Check every field; raise ValueError naming the field, its value and the equation."""
@@ -80,11 +82,13 @@ class HysteresisCompensationParams:
         for name in ("initial_covariance", "gain_initial_covariance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0 (P(0) > 0, D.1), got {getattr(self, name)}")
-        if not self.covariance_limit >= 3 * self.initial_covariance:
+        if not self.covariance_limit >= 3 * self.initial_covariance * (1 - 1e-12):
             raise ValueError(
                 f"covariance_limit {self.covariance_limit} must be >= trace P(0) = "
                 f"{3 * self.initial_covariance} (||P(0)|| <= R_0, D.1)"
             )
+        if self.parameter_smoothing_s < 0:
+            raise ValueError(f"parameter_smoothing_s must be >= 0 s, got {self.parameter_smoothing_s}")
         if self.integral_gain < 0:
             raise ValueError(f"integral_gain must be >= 0 (2.37), got {self.integral_gain}")
         if self.voltage_derivative not in ("analytic", "difference"):
@@ -173,6 +177,8 @@ class HysteresisCompensation:
         self._dt = 1.0 / self.sample_rate_hz
         self._lam = math.exp(-params.forgetting_rate * self._dt)
         self._lam_k = math.exp(-params.gain_forgetting_rate * self._dt)
+        tau = params.parameter_smoothing_s
+        self._smooth = 1.0 - math.exp(-self._dt / tau) if tau > 0 else 1.0
         if (old.filter_cutoff_hz, old.highpass_cutoff_hz) != (params.filter_cutoff_hz, params.highpass_cutoff_hz):
             self._make_filters()
 
@@ -195,8 +201,10 @@ class HysteresisCompensation:
         self._dt = 1.0 / self.sample_rate_hz
         self._lam = math.exp(-p.forgetting_rate * self._dt)
         self._lam_k = math.exp(-p.gain_forgetting_rate * self._dt)
+        self._smooth = 1.0 - math.exp(-self._dt / p.parameter_smoothing_s) if p.parameter_smoothing_s > 0 else 1.0
         self._theta_scale = np.array([p.initial_alpha, p.initial_beta * _UM, p.initial_gamma * _UM])
         self._theta_s = np.ones(3)  # θ̂ / θ̂(0)
+        self._theta_c = np.ones(3)  # θ used by the compensator, scaled like θ̂
         self._cov = p.initial_covariance * np.eye(3)
         self._gain_scale = p.initial_gain * _UM
         self._gain_s = 1.0
@@ -249,7 +257,10 @@ class HysteresisCompensation:
             raw = (-w_um * abs_udot, udot, abs_udot * u)  # φ (2.16)
             phi = np.array([f(x) for f, x in zip(self._phi_filters, raw, strict=True)]) * self._theta_scale
             self._theta_s, self._cov = self._rls(self._theta_s, self._cov, phi, z, self._lam)
-            theta = self._theta_s * self._theta_scale
+            # the compensator follows θ̂ through a first-order lag, so that estimate noise does not
+            # make u_h jump and ring the stage's resonance (which would feed back into z̄)
+            self._theta_c += (self._theta_s - self._theta_c) * self._smooth
+            theta = self._theta_c * self._theta_scale
             accepted = self._apply_theta(np.array([theta[0], theta[1] / _UM, theta[2] / _UM]))
             if not accepted:
                 self._rejected += 1
