@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import control
 import numpy as np
@@ -339,6 +340,10 @@ class ModelReferenceAdaptiveControl:
             if not isinstance(gains, str):
                 self._gains = gains
         self._params = new
+
+    def stage_requirements(self) -> dict[str, Any]:
+        """W_r = W_a second-order Butterworth at ω_c, as the plant model (6.2)–(6.3) assumes."""
+        return {"filter_order": 2, "filter_cutoff_hz": self._params.filter_cutoff_hz}
 
     def controller_lti(self) -> control.StateSpace:
         """The law frozen at its current θ̄_c: inputs [r, displacement], output u_a (3.51)–(3.52)."""
