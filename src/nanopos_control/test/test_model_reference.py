@@ -6,6 +6,7 @@ import math
 import control
 import numpy as np
 import pytest
+
 from nanopos_control.laws.model_reference import (
     ModelReferenceControl,
     ModelReferenceParams,
@@ -188,3 +189,11 @@ def test_rejected_params_keep_the_old_law() -> None:
 def test_stage_requirements_name_the_filter_cutoff() -> None:
     law = table_3_7_law()
     assert law.stage_requirements() == {"filter_order": 2, "filter_cutoff_hz": 3000.0}
+
+
+def test_preset_factories_match_the_table_values() -> None:
+    assert ModelReferenceParams.table_3_7() == ModelReferenceParams.table_3_7(TABLE_3_1_MODES)
+    p = ModelReferenceParams.table_6_2_preset("table_6_1_payload")
+    b0, a1, a0 = TABLE_6_1["payload"]
+    # the preset stores (β, ζ, ω) from (b0, a1, a0); the round trip is exact up to rounding
+    assert (p.plant_gain, p.plant_damping, p.plant_stiffness) == pytest.approx((b0, a1, a0), rel=1e-12)

@@ -323,11 +323,26 @@ class ModelReferenceParams:
         return self
 
     @classmethod
-    def table_3_7(cls, modes: Sequence[ModeLike], dominant_index: int = 1) -> ModelReferenceParams:
-        """Table 3.7 tuning on the truncated Table 3.1 model (3.49) (dominant piston mode i = 2)."""
+    def table_3_7(cls, modes: Sequence[ModeLike] | None = None, dominant_index: int = 1) -> ModelReferenceParams:
+        """Table 3.7 tuning on the truncated Table 3.1 model (3.49) (dominant piston mode i = 2).
+
+        `modes` defaults to the modes of the `table_3_1` stage preset."""
+        if modes is None:
+            from nanopos_plant.models.presets import get_preset
+
+            modes = get_preset("table_3_1").model.modes
         b0, a1, a0 = truncated_dominant_mode(modes, dominant_index)
         return cls(b0, a1, a0, filter_cutoff_hz=3000.0, reference_model_cutoff_hz=2000.0,
                    observer_cutoff_hz=2250.0)
+
+    @classmethod
+    def table_6_2_preset(cls, preset: str = "table_6_1_payload") -> ModelReferenceParams:
+        """Table 6.2 tuning on the one-mode model (6.1) of a stage preset (Table 6.1 by default)."""
+        from nanopos_plant.models.presets import get_preset
+
+        mode = get_preset(preset).model.modes[0]
+        w0 = mode.natural_frequency
+        return cls.table_6_2(mode.gain, 2.0 * mode.damping * w0, w0**2)
 
     @classmethod
     def table_6_2(cls, gain: float, damping: float, stiffness: float) -> ModelReferenceParams:
