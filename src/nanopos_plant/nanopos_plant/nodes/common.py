@@ -264,3 +264,28 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, SingleThreadedExecutor], int],
+                  args: list[str] | None = None) -> int:
+    """Like `run_node`, but `body(node, executor)` drives the node (e.g. a lockstep loop built on
+    `executor.spin_once(timeout_sec=…)`) and returns the exit code; clean exit on SIGINT/SIGTERM."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        code = body(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:  # a bad parameter file or value at start-up: one line, exit 1
+        print(f"error: {error}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

@@ -28,14 +28,13 @@ Parameters:  `base_specs()` and `preset_specs()` below; `nanopos param describe 
 from __future__ import annotations
 
 import math
-import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
@@ -49,7 +48,7 @@ from nanopos_plant.models.samples import StageSample
 from nanopos_plant.models.signal_chain import FilterConfig, ShuntConfig, StageConfig
 from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage, StageCounters
 from nanopos_plant.nodes import frames, topics
-from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec
+from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
 
 EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear")
 # stage parameters a control law may require (law.stage_requirements() keys, identical names)
@@ -534,27 +533,9 @@ class StageNode(NanoposNode):
         self._inbox.clear()
 
 
-def run_standalone(args: Sequence[str] | None = None) -> int:
-    """`nanopos run nanopos_plant stage`: the stage process of the distributed mode."""
-    rclpy.init(args=list(args) if args is not None else sys.argv)
-    node: StageNode | None = None
-    code = 0
-    try:
-        node = StageNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        code = node.run_distributed(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+def run_standalone(args: list[str] | None = None) -> int:
+    """The node in its own process (distributed mode)."""
+    return run_node_loop(StageNode, lambda node, executor: node.run_distributed(executor), args)
 
 
 def main() -> None:

@@ -1,0 +1,185 @@
+"""The trajectory node: reference frames r, ṙ, r̈ from a Trajectory kernel (trajectories.py).
+
+Run alone (`nanopos run nanopos_plant trajectory`, distributed mode) it publishes frame j
+(samples jN .. jN + N - 1) ahead of the loop: up to `lead_frames` frames beyond the stage's
+/clock, on a transient-local topic, so the controllers find r_k before y_k arrives. A parameter
+change therefore takes effect at the first frame published after it — `lead_frames` frames after
+the loop's present frame. In the composed mode the loop node steps the kernel in-process and this
+node publishes each frame as it is stepped; a change applies at the next frame boundary.
+
+Topics:
+  publishes  /<axis>/reference   nanopos_msgs/ReferenceFrame (N samples, SI units)
+  subscribes /clock              (distributed mode: how far the loop has got)
+Parameters (`nanopos param describe /trajectory`):
+  trajectory  modified_triangle (§2.11) | sinusoid | filtered_prbs (§2.4.1) | filtered_steps |
+              band_limited_noise | ramp | constant; default: the 1 µm, 80 Hz triangle of §3.5
+              (as the modified triangle with linear fraction 0.9)
+  amplitude_m, frequency_hz, linear_fraction, derivatives, offset_m, phase_rad, bit_rate_hz,
+  n_bits, filter_cutoff_hz (0 = unfiltered), filter_order, levels_m, dwell_s, rms_m,
+  bandwidth_hz, seed, ramp_duration_s; read-only: axis, sample_rate_hz, frame_size.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rosgraph_msgs.msg import Clock
+
+from nanopos_msgs.msg import ReferenceFrame
+from nanopos_plant.models.trajectories import (
+    BandLimitedNoise,
+    FilteredPRBS,
+    FilteredSteps,
+    Frame,
+    ModifiedTriangle,
+    Ramp,
+    Sinusoid,
+    Trajectory,
+)
+from nanopos_plant.nodes import frames, topics
+from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, run_node_loop
+
+KINDS = ("modified_triangle", "sinusoid", "filtered_prbs", "filtered_steps", "band_limited_noise", "ramp",
+         "constant")
+
+
+def trajectory_specs() -> list[ParameterSpec]:
+    return [
+        ParameterSpec("axis", "x", "axis namespace of the topics", read_only=True),
+        ParameterSpec("sample_rate_hz", 100e3, "loop sample rate fs (must equal the stage's)", "Hz", 1.0, 10e6,
+                      read_only=True),
+        ParameterSpec("frame_size", 100, "samples per frame N (must equal the stage's)", "samples", 1, 100000,
+                      read_only=True),
+        ParameterSpec("lead_frames", 10, "distributed mode: frames published ahead of the stage's clock",
+                      "frames", 1, 50),
+        ParameterSpec("trajectory", "modified_triangle", "reference signal", choices=KINDS),
+        ParameterSpec("amplitude_m", 1e-6, "amplitude (triangle alpha, sinusoid A, PRBS level, ramp rise)",
+                      "m", 0.0, 1e-3),
+        ParameterSpec("frequency_hz", 80.0, "fundamental frequency (triangle 1/tau_p, sinusoid f)", "Hz",
+                      0.0, 1e6),
+        ParameterSpec("linear_fraction", 0.9, "modified triangle: linear fraction h (§2.11)", "-", 0.0, 1.0),
+        ParameterSpec("derivatives", 2, "modified triangle: continuous derivatives n_d (§2.11)", "", 1, 6),
+        ParameterSpec("offset_m", 0.0, "offset added to r", "m", -1e-3, 1e-3),
+        ParameterSpec("phase_rad", 0.0, "sinusoid phase", "rad", -10.0, 10.0),
+        ParameterSpec("bit_rate_hz", 40.0, "filtered PRBS bit rate (§2.4.1: 40 Hz)", "Hz", 1e-3, 1e7),
+        ParameterSpec("n_bits", 5, "filtered PRBS register length (§2.4.1: 5 bits)", "", 2, 20),
+        ParameterSpec("filter_cutoff_hz", 10.0, "Butterworth cut-off of the PRBS/steps (§2.4.1: 10 Hz); "
+                      "0 = unfiltered", "Hz", 0.0, 5e6),
+        ParameterSpec("filter_order", 2, "Butterworth order of the PRBS/steps filter", "", 1, 8),
+        ParameterSpec("levels_m", [0.0, 1e-6], "filtered steps: the levels", "m", -1e-3, 1e-3),
+        ParameterSpec("dwell_s", 0.01, "filtered steps: time at each level", "s", 1e-9, 1e6),
+        ParameterSpec("rms_m", 1e-7, "band-limited noise: rms", "m", 0.0, 1e-3),
+        ParameterSpec("bandwidth_hz", 1e3, "band-limited noise: bandwidth", "Hz", 1e-3, 5e6),
+        ParameterSpec("seed", 0, "band-limited noise: seed", "", 0, 2**31 - 1),
+        ParameterSpec("ramp_duration_s", 0.01, "ramp: rise time from offset to offset + amplitude", "s",
+                      1e-9, 1e6),
+    ]
+
+
+def build_trajectory(values: Mapping[str, Any]) -> Trajectory:
+    """The Trajectory kernel the parameter values describe (raises ValueError with the reason)."""
+    fs = float(values["sample_rate_hz"])
+    kind = values["trajectory"]
+    amp, offset = float(values["amplitude_m"]), float(values["offset_m"])
+    cutoff = float(values["filter_cutoff_hz"]) or None
+    if kind == "modified_triangle":
+        return ModifiedTriangle(amp, float(values["frequency_hz"]), fs, float(values["linear_fraction"]),
+                                int(values["derivatives"]), offset)
+    if kind == "sinusoid":
+        return Sinusoid(amp, float(values["frequency_hz"]), fs, float(values["phase_rad"]), offset)
+    if kind == "filtered_prbs":
+        return FilteredPRBS(amp, float(values["bit_rate_hz"]), int(values["n_bits"]), fs, cutoff,
+                            int(values["filter_order"]), offset=offset)
+    if kind == "filtered_steps":
+        if cutoff is None:
+            raise ValueError("filtered_steps needs filter_cutoff_hz > 0")
+        return FilteredSteps([float(v) + offset for v in values["levels_m"]], float(values["dwell_s"]), fs,
+                             cutoff, int(values["filter_order"]))
+    if kind == "band_limited_noise":
+        return BandLimitedNoise(float(values["rms_m"]), float(values["bandwidth_hz"]), fs, int(values["seed"]))
+    if kind == "ramp":
+        return Ramp(offset, offset + amp, float(values["ramp_duration_s"]), fs)
+    if kind == "constant":
+        return Sinusoid(0.0, 0.0, fs, 0.0, offset)
+    raise ValueError(f"trajectory must be one of {', '.join(KINDS)}, got {kind!r}")
+
+
+class TrajectoryPort(Trajectory):
+    """The trajectory the loop holds: delegates to the node's current kernel, so a parameter
+    change swaps the kernel without rebuilding the loop."""
+
+    def __init__(self, kernel: Trajectory) -> None:
+        self.kernel = kernel
+        self.sample_rate_hz = kernel.sample_rate_hz
+
+    def frame(self, k0: int, n: int) -> Frame:
+        return self.kernel.frame(k0, n)
+
+
+class TrajectoryNode(NanoposNode):
+    """Reference frames (see the module docstring)."""
+
+    def __init__(self, node_name: str = "trajectory", **kwargs: Any) -> None:
+        super().__init__(node_name, trajectory_specs(), **kwargs)
+        values = self.parameter_values()
+        self.validate_parameters(values)
+        self._applied = values
+        self.sample_rate_hz = float(values["sample_rate_hz"])
+        self.frame_size = int(values["frame_size"])
+        self.axis = str(values["axis"])
+        self.trajectory = TrajectoryPort(build_trajectory(values))
+        self._pub = self.create_publisher(ReferenceFrame, topics.axis_topic(self.axis, topics.REFERENCE),
+                                          topics.reference_qos())
+        self._next_frame = 0
+        self._clock_k = 0
+        self.set_status(STATUS_OK, f"{values['trajectory']} at {self.sample_rate_hz:g} Hz")
+        self.get_logger().info(f"trajectory ready: {values['trajectory']}, fs {self.sample_rate_hz:g} Hz")
+
+    def validate_parameters(self, values: Mapping[str, Any]) -> None:
+        build_trajectory(values)
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        self.trajectory.kernel = build_trajectory(values)
+        self._applied = dict(values)
+        self.set_status(STATUS_OK, f"{values['trajectory']} at {self.sample_rate_hz:g} Hz")
+        self.get_logger().info(f"trajectory changed to {values['trajectory']} from frame {self._next_frame}")
+
+    def publish_frame(self, frame: frames.ReferenceArrays) -> None:
+        self._pub.publish(frames.reference_to_msg(frame))
+
+    # -- distributed mode: publish ahead of the stage's clock -----------------------------------
+    def _on_clock(self, msg: Clock) -> None:
+        ns = int(msg.clock.sec) * 10**9 + int(msg.clock.nanosec)
+        self._clock_k = max(self._clock_k, round(ns * self.sample_rate_hz / 1e9))
+
+    def publish_ahead(self) -> None:
+        """Publish every frame up to `lead_frames` beyond the frame the stage's clock is in."""
+        n = self.frame_size
+        target = self._clock_k // n + int(self._applied["lead_frames"])
+        while self._next_frame <= target:
+            self.apply_pending()  # the frame boundary of this node: changes apply from this frame on
+            k0 = self._next_frame * n
+            r, v, a = self.trajectory.frame(k0, n)
+            self.publish_frame(frames.ReferenceArrays(k0, self.sample_rate_hz, r, v, a))
+            self._next_frame += 1
+
+    def run_distributed(self, executor: SingleThreadedExecutor) -> int:
+        self.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.clock_qos())
+        while rclpy.ok():
+            self.publish_ahead()
+            executor.spin_once(timeout_sec=0.05)
+        return 0
+
+
+def run_standalone(args: list[str] | None = None) -> int:
+    """The node in its own process (distributed mode)."""
+    return run_node_loop(TrajectoryNode, lambda node, executor: node.run_distributed(executor), args)
+
+
+def main() -> None:
+    raise SystemExit(run_standalone())
+
+
+NODE_CLASS = TrajectoryNode
