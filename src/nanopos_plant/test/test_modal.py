@@ -6,6 +6,7 @@ import math
 import control
 import numpy as np
 import pytest
+
 from nanopos_plant.models.modal import ChargeModel, ForceSensorModel, ModalModel, Mode
 from nanopos_plant.models.presets import get_preset
 
@@ -48,8 +49,8 @@ def test_step_response_closed_form_matches_simulation() -> None:
     model = _table_3_1()
     t = np.linspace(0, 0.01, 2001)
     sim = control.step_response(model.state_space(), t).outputs
-    # lsim of an LTI system at 5 µs steps is exact for the step input (ZOH is exact for steps)
-    np.testing.assert_allclose(model.step_response(t), sim, atol=1e-12 * 0 + 1e-6 * model.dc_gain())
+    # step_response discretises exactly for a step input: agreement to rounding, 1e-6 of G_w(0) margin
+    np.testing.assert_allclose(model.step_response(t), sim, atol=1e-6 * model.dc_gain())
 
 
 def test_from_polynomial_recovers_table_5_1_frequency_and_damping() -> None:

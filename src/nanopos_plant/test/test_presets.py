@@ -6,6 +6,7 @@ import math
 import control
 import numpy as np
 import pytest
+
 from nanopos_plant.models.presets import get_preset, preset_names
 from nanopos_plant.models.signal_chain import plant_lti
 
