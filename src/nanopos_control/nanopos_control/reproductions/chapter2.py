@@ -1,0 +1,287 @@
+"""Chapter 2 reproductions in simulation: Tables 2.1 (gain column), 2.2 and 2.3, the Table 2.2
+runs on a Preisach stage (model mismatch), and the reference-to-displacement maps of fig. 2.5.
+
+The stage is the `table_2_1` preset (K = 0.155 µm/V, one mode at 535 Hz, fs = 50 kHz) with a
+Coleman–Hodgdon input non-linearity whose parameters are the Table 2.1 row identified for the
+reference applied (that is how the thesis' actuator behaved for that signal). The laws start
+from the 5.0 µm @ 5.0 Hz row and adapt online. Errors are max |r − w| over the last reference
+period (stationary, as in Table 2.2), relative errors divided by max |r|.
+
+Units: SI in `ours` and `thesis` (µm → m); relative errors and reductions in %.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nanopos_control.laws.hysteresis_compensation import (
+    HysteresisCompensation,
+    HysteresisCompensationParams,
+)
+from nanopos_plant.loop import ClosedLoop, LoopFrame
+from nanopos_plant.models.hysteresis import (
+    ColemanHodgdon,
+    ColemanHodgdonParams,
+    effective_gain,
+    table_2_1_params,
+)
+from nanopos_plant.models.preisach import Preisach, PreisachParams, fit_to_coleman_hodgdon
+from nanopos_plant.models.presets import get_preset
+from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage
+from nanopos_plant.models.trajectories import FilteredPRBS, ModifiedTriangle, Trajectory
+from nanopos_plant.reproduction import ReproductionRecord
+
+PRESET = "table_2_1"
+UM = 1e-6
+START_SET = "5um_5hz"  # initial estimates of every adaptive run
+
+
+@dataclass(frozen=True)
+class Row:
+    """One reference signal of Tables 2.1–2.3."""
+
+    label: str  # as printed
+    table_set: str  # Table 2.1 parameter set identified for this signal
+    amplitude: float  # m (PRBS: ±amplitude)
+    frequency_hz: float  # fundamental; the PRBS repeats every 38 750 samples
+
+
+ROWS = (
+    Row("2.5 µm @ 5.0 Hz", "2.5um_5hz", 2.5 * UM, 5.0),
+    Row("5.0 µm @ 2.5 Hz", "5um_2.5hz", 5.0 * UM, 2.5),
+    Row("5.0 µm @ 5.0 Hz", "5um_5hz", 5.0 * UM, 5.0),
+    Row("7.5 µm @ 5.0 Hz", "7.5um_5hz", 7.5 * UM, 5.0),
+    Row("Filtered PRBS", "filtered_prbs", 5.0 * UM, 50e3 / 38750),
+)
+
+# Table 2.2: (abs. linear µm, rel. linear %, abs. compensated µm, rel. compensated %, reduction %)
+THESIS_2_2: dict[str, tuple[float, float, float, float, float]] = {
+    "2.5 µm @ 5.0 Hz": (0.20, 8.3, 0.016, 0.67, 92.0),
+    "5.0 µm @ 2.5 Hz": (0.54, 11.0, 0.055, 1.1, 90.0),
+    "5.0 µm @ 5.0 Hz": (0.54, 11.0, 0.045, 0.92, 92.0),
+    "7.5 µm @ 5.0 Hz": (0.93, 13.0, 0.053, 0.72, 94.0),
+    "Filtered PRBS": (0.71, 13.0, 0.30, 5.4, 59.0),
+}
+
+# Table 2.3: applied row, row whose parameters are used, (abs. µm, rel. %)
+THESIS_2_3: tuple[tuple[str, str, float, float], ...] = (
+    ("2.5 µm @ 5.0 Hz", "7.5um_5hz", 0.28, 12.0),
+    ("7.5 µm @ 5.0 Hz", "2.5um_5hz", 0.67, 9.2),
+)
+
+
+def stage_gain() -> float:
+    """K (m/V) of the table_2_1 preset's modal model (its DC gain)."""
+    return float(get_preset(PRESET).model.dc_gain())
+
+
+def trajectory(row: Row, fs: float) -> Trajectory:
+    """The reference of §2.4.1: modified triangle (10 % polynomial) or the filtered PRBS."""
+    if row.table_set == "filtered_prbs":
+        return FilteredPRBS.thesis_2_4_1(fs)
+    return ModifiedTriangle(row.amplitude, row.frequency_hz, fs, linear_fraction=0.9)
+
+
+def period_samples(row: Row, fs: float) -> int:
+    """Samples in one period of the reference."""
+    if row.table_set == "filtered_prbs":
+        return int(round(38750 * fs / 50e3))
+    return int(round(fs / row.frequency_hz))
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A feed-forward run and its stationary error."""
+
+    record: LoopFrame
+    max_error: float  # m, last period
+    relative_error: float  # %, max error / max |r| in the last period
+    estimates: dict[str, float]
+
+
+def run_feedforward(
+    hysteresis: InputNonlinearity,
+    row: Row,
+    compensate: bool,
+    periods: int,
+    start: ColemanHodgdonParams | None = None,
+    adapt: bool = True,
+    seed: int = 2,
+) -> RunResult:
+    """Feed-forward only (as §2.4.1): linear (2.9) or compensated (2.11), estimators online."""
+    stage = SimulatedStage(PRESET, seed=seed, input_nonlinearities=[hysteresis])
+    fs = stage.sample_rate_hz
+    init = start if start is not None else table_2_1_params(START_SET).with_linear_gain(stage_gain())
+    params = HysteresisCompensationParams.from_hysteresis(
+        init, compensate=compensate, adapt_hysteresis=adapt, adapt_gain=adapt
+    )
+    law = HysteresisCompensation(params, fs)
+    loop = ClosedLoop(stage, trajectory(row, fs), feedforward=[law], frame_size=1000)
+    n = period_samples(row, fs)
+    record = loop.run(periods * n)
+    err = np.abs(record.error[-n:])
+    r_max = float(np.max(np.abs(record.r[-n:])))
+    e_max = float(np.max(err))
+    return RunResult(record, e_max, 100.0 * e_max / r_max, law.estimates())
+
+
+def ch_stage(table_set: str) -> ColemanHodgdon:
+    """The Coleman–Hodgdon input non-linearity of a Table 2.1 row against the preset's gain."""
+    return ColemanHodgdon(table_2_1_params(table_set).with_linear_gain(stage_gain()))
+
+
+_PREISACH_CACHE: dict[float, PreisachParams] = {}
+
+
+def preisach_params(amplitude: float) -> PreisachParams:
+    """A 30-level Preisach plane fitted (C.7) to the 5.0 µm @ 5.0 Hz Coleman–Hodgdon set with
+    nested loops up to 1.1 × `amplitude` (m): its loops are congruent and staircase-shaped, unlike
+    any CH set (model mismatch), with levels fine enough for the row's range."""
+    if amplitude not in _PREISACH_CACHE:
+        ch = table_2_1_params(START_SET).with_linear_gain(stage_gain())
+        _PREISACH_CACHE[amplitude] = fit_to_coleman_hodgdon(ch, 1.1 * amplitude / ch.gain, levels=30)
+    return _PREISACH_CACHE[amplitude]
+
+
+def _periods(row: Row, quick: bool) -> int:
+    if row.table_set == "filtered_prbs":
+        return 2 if quick else 4
+    return (5 if quick else 10) if row.frequency_hz >= 5.0 else (4 if quick else 8)
+
+
+def _table_2_2_rows(
+    rows: tuple[Row, ...], make_stage: Callable[[Row], InputNonlinearity], table: str, quick: bool, note: str
+) -> list[ReproductionRecord]:
+    records: list[ReproductionRecord] = []
+    for row in rows:
+        n_per = _periods(row, quick)
+        lin = run_feedforward(make_stage(row), row, compensate=False, periods=n_per)
+        hc = run_feedforward(make_stage(row), row, compensate=True, periods=n_per)
+        reduction = 100.0 * (1.0 - hc.max_error / lin.max_error)  # 100 (1 − e_h/e_l), §2.4.2
+        th = THESIS_2_2[row.label]
+        extra: dict[str, Any] = {"estimates_compensated": hc.estimates, "gain_linear": lin.estimates["gain"],
+                                 "periods": n_per}
+        size = f"{n_per} periods" + (" (quick)" if quick else "")
+        records += [
+            ReproductionRecord(table, row.label, "abs_error_linear", lin.max_error, th[0] * UM, "m",
+                               f"{note}; {size}", 0.2 if table == "2.2" else None, extra),
+            ReproductionRecord(table, row.label, "rel_error_linear", lin.relative_error, th[1], "%",
+                               f"{note}; {size}", 0.2 if table == "2.2" else None),
+            ReproductionRecord(table, row.label, "abs_error_compensated", hc.max_error, th[2] * UM, "m",
+                               f"{note}; the thesis residual is model discrepancy at the extrema; {size}"),
+            ReproductionRecord(table, row.label, "rel_error_compensated", hc.relative_error, th[3], "%",
+                               f"{note}; {size}"),
+            ReproductionRecord(table, row.label, "error_reduction", reduction, th[4], "%", f"{note}; {size}"),
+        ]
+    return records
+
+
+def table_2_2(quick: bool = True) -> list[ReproductionRecord]:
+    """Table 2.2 on the Coleman–Hodgdon stage (each row with its own Table 2.1 set)."""
+    rows = ROWS[:1] if quick else ROWS
+    note = ("CH stage from the row's Table 2.1 set; linear 20 % tolerance: the real stage adds creep "
+            "and non-CH shape; compensated: the simulated actuator has the model's structure")
+    return _table_2_2_rows(rows, lambda row: ch_stage(row.table_set), "2.2", quick, note)
+
+
+def table_2_2_preisach(quick: bool = True) -> list[ReproductionRecord]:
+    """Table 2.2 runs on the Preisach stage: compensation under model mismatch."""
+    rows = ROWS[:1] if quick else ROWS
+    note = ("Preisach stage (30 levels over ±1.1 A/K, fitted to the 5 µm CH set): CH compensation under "
+            "model mismatch")
+    return _table_2_2_rows(rows, lambda row: Preisach(preisach_params(row.amplitude)), "2.2-preisach",
+                           quick, note)
+
+
+def table_2_3(quick: bool = True) -> list[ReproductionRecord]:
+    """Table 2.3: compensation with fixed parameters found for another amplitude."""
+    records: list[ReproductionRecord] = []
+    k = stage_gain()
+    for label, other_set, th_abs, th_rel in THESIS_2_3:
+        row = next(r for r in ROWS if r.label == label)
+        fixed = table_2_1_params(other_set).with_linear_gain(k)
+        res = run_feedforward(ch_stage(row.table_set), row, compensate=True, periods=3 if quick else 5,
+                              start=fixed, adapt=False)
+        note = f"CH stage from the {row.table_set} set, compensator frozen at the {other_set} set of Table 2.1"
+        records += [
+            ReproductionRecord("2.3", label, "abs_error", res.max_error, th_abs * UM, "m", note, 0.5),
+            ReproductionRecord("2.3", label, "rel_error", res.relative_error, th_rel, "%", note, 0.5),
+        ]
+    return records
+
+
+def table_2_1_gain(quick: bool = True) -> list[ReproductionRecord]:
+    """The K column of Table 2.1 from the row's (α, β, γ) through (2.33) for u = ±A/K."""
+    records = []
+    for row in ROWS[:4]:
+        p = table_2_1_params(row.table_set)
+        u_amp = row.amplitude / p.gain
+        records.append(ReproductionRecord(
+            "2.1", row.label, "gain", effective_gain(p, -u_amp, u_amp), p.gain, "m/V",
+            "(2.33) on the stationary loop of the row's parameters; the thesis fitted K by least "
+            "squares separately; three printed digits", 0.01,
+        ))
+    return records
+
+
+def figure_2_5(path: str, quick: bool = True) -> str:
+    """Fig. 2.5: reference-to-displacement maps and error time series, 5.0 µm @ 5.0 Hz triangle,
+    linear feed-forward vs compensation, written as a PNG to `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    row = ROWS[2]
+    n_per = _periods(row, quick)
+    runs = {
+        "linear feed-forward": run_feedforward(ch_stage(row.table_set), row, False, n_per),
+        "hysteresis compensation": run_feedforward(ch_stage(row.table_set), row, True, n_per),
+    }
+    fig, axes = plt.subplots(2, 2, figsize=(10, 8))
+    n = period_samples(row, get_preset(PRESET).sample_rate_hz)
+    for col, (name, res) in enumerate(runs.items()):
+        rec = res.record
+        t = rec.t[-n:] - rec.t[-n]
+        ax = axes[0, col]
+        ax.plot(t, rec.r[-n:] / UM, label="r")
+        ax.plot(t, rec.true_displacement[-n:] / UM, label="w")
+        ax.plot(t, rec.error[-n:] / UM, label="r − w")
+        ax.set(title=f"{name}: max error {res.max_error / UM:.3f} µm", xlabel="t (s)", ylabel="µm")
+        ax.legend()
+        ax = axes[1, col]
+        ax.plot(rec.r[-n:] / UM, rec.true_displacement[-n:] / UM)
+        ax.set(xlabel="r (µm)", ylabel="w (µm)", title="reference-to-displacement map")
+        ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+TABLES: dict[str, Callable[[bool], list[ReproductionRecord]]] = {
+    "2.1": table_2_1_gain,
+    "2.2": table_2_2,
+    "2.2-preisach": table_2_2_preisach,
+    "2.3": table_2_3,
+}
+
+
+def _print(records: list[ReproductionRecord]) -> None:
+    for r in records:
+        scale = 1e6 if r.unit == "m" else 1.0
+        unit = "µm" if r.unit == "m" else r.unit
+        thesis = "—" if r.thesis is None else f"{r.thesis * scale:.4g}"
+        print(f"{r.table:13s} {r.row:18s} {r.quantity:24s} ours {r.ours * scale:9.4g}  thesis {thesis:>8s} {unit}")
+
+
+if __name__ == "__main__":
+    import sys
+
+    quick = "--full" not in sys.argv
+    for fn in TABLES.values():
+        _print(fn(quick))
+    print(figure_2_5("/tmp/figure_2_5.png", quick))
