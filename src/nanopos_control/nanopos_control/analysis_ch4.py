@@ -39,7 +39,8 @@ from nanopos_control.analysis import (
     loop_plant,
 )
 from nanopos_control.laws.proportional_integral import ProportionalIntegral, ProportionalIntegralParams
-from nanopos_control.laws.repetitive import RepetitiveParams, q_filter, r_filter, wt_filter
+from nanopos_control.laws.repetitive import RepetitiveParams, q_filter, q_r_state_space, r_filter, wt_filter
+from nanopos_control.tuning.optimise import cost_frequencies_hz
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -244,13 +245,13 @@ def tune_pi(
     """(3.15) at fixed k_p: minimise J = ‖1 − |T̄|‖₂ (3.14) over (k_i, f_c), Nelder–Mead from x0.
 
     x0 = (k_i in V/(m s), f_c in Hz). Unstable points cost +inf; with `uncertainty` δ_w, points
-    violating (4.21) too (the chapter-4 form of the constraint γ_s < 1 of (3.15)). J is taken on a
-    linear grid (default 1 Hz – 5 kHz, 1 Hz spacing; the thesis states no grid, and the optimum
-    moves by < 0.1 % between 2 kHz and 50 kHz upper ends, since beyond the loop's dynamics
-    1 − |T̄| → 1 adds only a constant).
+    violating (4.21) too (the chapter-4 form of the constraint γ_s < 1 of (3.15)). J is taken on
+    the project's grid of (3.14), `tuning.optimise.cost_frequencies_hz` (300 log points from 1 Hz
+    to f_s/2; the thesis states none). On a linear 1 Hz grid to 5 kHz instead, the optimum moves
+    by +0.6 % in k_i and +1 % in f_c.
     """
     lp = plant if plant is not None else chapter4_plant()
-    f = frequencies_hz if frequencies_hz is not None else np.linspace(1.0, 5e3, 5000)
+    f = frequencies_hz if frequencies_hz is not None else cost_frequencies_hz(SAMPLE_RATE_HZ)
     weight = None if uncertainty is None else frequency_response(uncertainty, f)
 
     def cost(x: FloatArray) -> float:
@@ -531,5 +532,5 @@ def rc_noise(
         sigma_upper=s * norm2(upper),
         sigma_lower=s * norm2(lower),
         sigma_sum_bound=s * (h2_norm(t_sys) + norm2(np.abs(q * (1 - t)))),
-        sigma_q=s * h2_norm(control.ss(q_filter(rc))),
+        sigma_q=s * h2_norm(control.ss(q_r_state_space(rc)[0, 0])),
     )

@@ -1,11 +1,13 @@
 """Plug-in repetitive control (RC), thesis §4.3.1 (4.5)–(4.10) and Fig. 4.4–4.5.
 
 The RC block Γ(s) = R(s) e^{-τ̃_p s} / (1 − Q(s) e^{-τ̃_p s}) (4.6) acts on the tracking error
-ē = r − y_m; its output p is *added to the error* that drives the damping-tracking law, so the
-loop is L̄(s)(1 + Γ(s)) and S = 1/(1 + L̄ + L̄Γ) (4.7). `RepetitiveControl` therefore wraps any
-inner law that acts on r − y_m (the modified PI of (4.17) or the DI law of §3.4.6): it hands the
-inner law the reference r + p, so the inner law sees e + p. Wrapping, rather than summing
-actuator voltages, is what (4.7) says: the RC output passes through C_pi and the filters.
+ē of the damping-tracking law; its output p is *added to that error*, so the loop is
+L̄(s)(1 + Γ(s)) and S = 1/(1 + L̄ + L̄Γ) (4.7). `RepetitiveControl` therefore wraps any inner law
+whose error is (optionally prefiltered r) − y_m — the modified PI of (4.17), whose error is
+ē = W_a r − y_m, or the DI law of §3.4.6 with ē = r − y_m: it forms the same ē (with a copy of
+the inner law's `reference_prefilter()`, if it has one), computes p = Γē, and hands the inner law
+the measurement y_m − p, so the inner law acts on ē + p. Wrapping, rather than summing actuator
+voltages, is what (4.7) says: the RC output passes through C_pi and the filters.
 
 Realisation of Fig. 4.5a, per sample k:
     z_k = (delay line τ̃_p)[v]                   internal-model delay, τ̃_p = τ_p − τ_δ
@@ -22,6 +24,7 @@ The delay line's buffer is sized once from `max_period_s` (structural); `set_per
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
@@ -38,8 +41,11 @@ from nanopos_plant.models.samples import ReferenceSample, StageSample
 class ErrorDrivenLaw(Protocol):
     """An inner damping-tracking law that acts on r − y_m (PI (4.15), DI (3.44))."""
 
-    sample_rate_hz: float
-    measurement_channels: tuple[str, ...]
+    @property
+    def sample_rate_hz(self) -> float: ...
+
+    @property
+    def measurement_channels(self) -> tuple[str, ...]: ...
 
     def reset(self) -> None: ...
 
@@ -120,17 +126,28 @@ def r_filter(params: RepetitiveParams) -> control.TransferFunction:
 
 
 def q_r_state_space(params: RepetitiveParams) -> control.StateSpace:
-    """[Q; R] from the delayed signal z to (q, p), sharing Q's poles (Fig. 4.5a)."""
-    bq, aq = _butter(params.q_order, params.q_cutoff_hz)
-    _, at = _butter(params.wt_order, params.wt_cutoff_hz)
-    bt0 = _butter(params.wt_order, params.wt_cutoff_hz)[0][-1]
-    num_r = params.wt_gain * np.polymul(at, bq) / bt0
+    """[Q; R] from the delayed signal z to (q, p), sharing Q's poles (Fig. 4.5a).
+
+    Realised in the normalised variable p = s/ω_Q (coefficients of order one) and scaled back,
+    A = ω_Q A_n, B = ω_Q B_n: a companion form in s itself has entries up to ω_Q⁶ ≈ 10²⁷ and
+    its bilinear discretisation would be numerically singular.
+    """
+    wq = 2 * math.pi * params.q_cutoff_hz
+    ratio = params.q_cutoff_hz / params.wt_cutoff_hz  # ω_Q/ω_T
+    bq, aq = signal.butter(int(params.q_order), 1.0, btype="low", analog=True)  # Q(p), cut-off 1
+    _, at = signal.butter(int(params.wt_order), 1.0, btype="low", analog=True)  # a_T(s/ω_T), monic-free
+    at = np.asarray(at, dtype=float) / float(at[-1])  # W_T⁻¹ k_T⁻¹ = a_T(s/ω_T) / a_T(0)
+    # a_T(s/ω_T) = a_T(p ω_Q/ω_T): scale the coefficient of p^i by ratio^i
+    powers = np.arange(len(at) - 1, -1, -1)
+    at_p = at * ratio**powers
+    num_r = params.wt_gain * np.polymul(at_p, np.atleast_1d(bq))  # R = k_T a_T(s/ω_T) Q (4.10)
     n = len(aq)
     num = np.zeros((2, n))
-    num[0, n - len(bq):] = bq
+    bq1 = np.atleast_1d(np.asarray(bq, dtype=float))
+    num[0, n - len(bq1):] = bq1
     num[1, n - len(num_r):] = num_r
     a, b, c, d = signal.tf2ss(num, aq)
-    return control.ss(a, b, c, d)
+    return control.ss(wq * np.asarray(a), wq * np.asarray(b), c, d)
 
 
 def gamma_response(params: RepetitiveParams, omega: NDArray[np.float64]) -> NDArray[np.complex128]:
@@ -167,7 +184,9 @@ class RepetitiveControl:
         )
         self._params = params
         self._build_filters()
-        self.last_plug_in = 0.0  # p_k of the last step (V-equivalent error, m)
+        self._build_prefilter()
+        self.last_plug_in = 0.0  # p_k of the last step, m (added to the inner law's error)
+        self.last_error = 0.0  # ē_k of the last step, m
 
     # -- parameters -----------------------------------------------------------------------------
     @property
@@ -186,6 +205,22 @@ class RepetitiveControl:
         self._c = np.asarray(dsys.C, dtype=float)
         self._d = np.asarray(dsys.D, dtype=float)[:, 0]
         self._x = np.zeros(self._a.shape[0])
+
+    def _build_prefilter(self) -> None:
+        """Copy of the inner law's reference prefilter, discretised like the inner law (Tustin)."""
+        get = getattr(self.inner, "reference_prefilter", None)
+        pre = get() if callable(get) else None
+        if pre is None:
+            self._pre = None
+            return
+        method = getattr(self.inner, "discretisation", "tustin")
+        dsys = control.c2d(control.ss(pre), 1.0 / self.sample_rate_hz, method=method)
+        self._pre = tuple(np.asarray(m, dtype=float) for m in (dsys.A, dsys.B[:, 0], dsys.C[0], dsys.D[0, 0]))
+        self._pre_x = np.zeros(self._pre[0].shape[0])
+
+    def refresh_inner(self) -> None:
+        """Re-read the inner law's reference prefilter after its parameters changed."""
+        self._build_prefilter()
 
     def set_params(self, new: RepetitiveParams) -> None:
         """Apply new parameters at a frame boundary. The buffer size (max_period_s) and the delay
@@ -239,8 +274,20 @@ class RepetitiveControl:
     def reset(self) -> None:
         self._line.reset()
         self._x[:] = 0.0
+        if self._pre is not None:
+            self._pre_x[:] = 0.0
         self.last_plug_in = 0.0
+        self.last_error = 0.0
         self.inner.reset()
+
+    def error(self, reference: float, displacement: float) -> float:
+        """ē_k = (prefilter r)_k − y_m,k, the inner law's error; advances the prefilter copy."""
+        if self._pre is None:
+            return reference - displacement
+        a, b, c, d = self._pre
+        r_f = float(c @ self._pre_x) + float(d) * reference
+        self._pre_x = a @ self._pre_x + b * reference
+        return r_f - displacement
 
     def plug_in(self, error: float) -> float:
         """p_k = (Γ ē)_k for this sample's error ē_k (Fig. 4.5a); advances the RC state."""
@@ -253,7 +300,8 @@ class RepetitiveControl:
         return p
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
-        """u_a = inner law on (r + p) − y_m, p = Γ(r − y_m) (4.6), (4.7)."""
-        p = self.plug_in(reference.position - measurement.displacement)
-        shifted = ReferenceSample(reference.position + p, reference.velocity, reference.acceleration)
-        return self.inner.step(shifted, measurement)
+        """u_a = inner law acting on ē + p, p = Γ ē (4.6), (4.7)."""
+        e = self.error(reference.position, measurement.displacement)
+        self.last_error = e
+        p = self.plug_in(e)
+        return self.inner.step(reference, dataclasses.replace(measurement, displacement=measurement.displacement - p))
