@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+
 from nanopos_control.laws.base import ControlLaw
 from nanopos_control.laws.hysteresis_compensation import (
     HysteresisCompensation,
@@ -12,7 +14,6 @@ from nanopos_control.laws.hysteresis_compensation import (
 )
 from nanopos_plant.models.hysteresis import ColemanHodgdon, table_2_1_params
 from nanopos_plant.models.samples import ReferenceSample, StageSample
-from scipy.integrate import solve_ivp
 
 FS = 50e3
 TRUE = table_2_1_params("5um_5hz")

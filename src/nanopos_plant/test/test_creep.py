@@ -6,6 +6,7 @@ import math
 import control
 import numpy as np
 import pytest
+
 from nanopos_plant.models.creep import Creep, CreepParams
 
 PARAMS = CreepParams.from_fractions((0.02, 0.03), (0.1, 2.0))

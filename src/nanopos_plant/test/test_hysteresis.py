@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from nanopos_plant.models.hysteresis import (
     ColemanHodgdon,
     ColemanHodgdonParams,

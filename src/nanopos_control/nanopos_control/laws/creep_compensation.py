@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass
 
 import control
-from nanopos_plant.models.creep import CreepParams
 
 from nanopos_control.laws.base import LinearControlLaw
+from nanopos_plant.models.creep import CreepParams
 
 
 @dataclass(frozen=True)
