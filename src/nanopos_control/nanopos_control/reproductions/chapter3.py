@@ -11,7 +11,7 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
-from nanopos_control.analysis import loop_measures
+from nanopos_control.analysis import loop_measures, loop_plant
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
 from nanopos_control.laws.integral_force_feedback import IntegralForceFeedback, IntegralForceFeedbackParams
 from nanopos_control.laws.integral_resonant_control import (
@@ -54,11 +54,17 @@ SCHEME_OF_ROW = {"PPF": "ppf", "IRC": "irc", "IFF": "iff", "PSD": "psd", "DI": "
 TABLE_OF_ROW = {"PPF": "3.2", "IRC": "3.3", "IFF": "3.4", "PSD": "3.5", "DI": "3.6"}
 
 # Relative tolerances, with the reason
-TOL_MEASURE = 0.03  # Table 3.8: three printed digits, and our plant adds the 100 kHz sensor pole
-TOL_D_PSD = 0.03  # the shunt/d_u injection point of plant_lti vs (3.39)–(3.41)
+TOL_MEASURE = 0.01  # Table 3.8 prints three digits (≤ 0.5 % rounding); all rows agree to < 0.5 %
 NOTE_MEASURE = (
-    "Table 3.1 stage with W_r = W_a = 20 kHz (DI: the law's cut-off); our G_p also holds the 100 kHz "
-    "sensor pole the thesis neglects; the thesis prints three digits."
+    "Table 3.1 stage, G_p = G_w with W_r = W_a only (20 kHz; DI/MRC: the law's cut-off), as in §3.4: "
+    "amplifier and 100 kHz sensor bandwidths left out. With the sensor pole in, ‖D‖∞ drops 1–3 %."
+)
+NOTE_MRC = (
+    "differs: the MRC law (laws/model_reference.py, Table 3.7) is designed on the truncated model "
+    "(3.49); on the three-mode stage our T dips to 0.77 near 1 kHz and ‖D‖∞ peaks at 0.37 µm/V. "
+    "The design target itself, 1 − W_m with W_m a 7th-order Butterworth at 2 kHz, has a −3 dB "
+    "bandwidth of 321 Hz, below the thesis' 434 Hz, so the thesis' MRC loop is not the W_m design "
+    "as we read App. E; cause not resolved."
 )
 
 
@@ -94,13 +100,12 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            m = loop_measures(law, PRESET)
-        note = NOTE_MEASURE
+            m = loop_measures(law, loop_plant(PRESET, include_instrumentation=False))
+        note, tol = (NOTE_MRC, None) if row == "MRC" else (NOTE_MEASURE, TOL_MEASURE)
         records += [
-            ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", note, TOL_MEASURE),
-            ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", note, TOL_MEASURE),
-            ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note,
-                               TOL_D_PSD if row == "PSD" else TOL_MEASURE),
+            ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", note, tol),
+            ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", note, tol),
+            ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note, tol),
         ]
         records.append(
             ReproductionRecord(
@@ -134,7 +139,8 @@ TOL_TUNED_LOOSE = {"PPF": None, "IFF": 0.15, "PSD": 0.15}
 def _tuned_table(row: str, quick: bool) -> list[ReproductionRecord]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = tune(SCHEME_OF_ROW[row], PRESET, max_evaluations=300 if quick else 800)
+        result = tune(SCHEME_OF_ROW[row], PRESET, max_evaluations=300 if quick else 800,
+                      include_instrumentation=False)
     records = []
     for name, thesis in THESIS_PARAMS[row].items():
         ours = result.values[name]

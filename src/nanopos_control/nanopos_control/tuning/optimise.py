@@ -98,6 +98,7 @@ class FlatnessObjective:
         frequencies_hz: FloatArray | None = None,
         uncertainty: Mapping[str, Any] | None = None,
         fixed: Mapping[str, float] | None = None,
+        include_instrumentation: bool = True,
     ) -> None:
         self.scheme = scheme
         self.preset = preset
@@ -109,7 +110,7 @@ class FlatnessObjective:
             frequencies_hz if frequencies_hz is not None else cost_frequencies_hz(self.sample_rate_hz)
         )
         self.uncertainty = uncertainty
-        self._plant: LoopPlant = loop_plant(preset)
+        self._plant: LoopPlant = loop_plant(preset, include_instrumentation=include_instrumentation)
         self.evaluations = 0
         self.history: list[tuple[dict[str, float], float]] = []
 
@@ -213,7 +214,8 @@ def tune(
     fixed: Mapping[str, float] | None = None,
     uncertainty: Mapping[str, Any] | None = None,
     frequencies_hz: FloatArray | None = None,
-    max_evaluations: int = 600,
+    max_evaluations: int = 400,
+    include_instrumentation: bool = True,
 ) -> TuningResult:
     """Tune `scheme_name` ("integral", "ppf", "irc", "iff", "psd", "di", "mrc") on `plant`.
 
@@ -221,12 +223,15 @@ def tune(
     best point), "nelder-mead" (from `start` or the scheme's physics-based initial point) or
     "grid". `fixed` pins fields (e.g. {"filter_cutoff_hz": 2150.0}); `uncertainty` maps channels
     to multiplicative weights and adds γ_s < 1 to the constraints of (3.15).
+    `include_instrumentation=False` drops the amplifier and sensor bandwidths from the stage
+    (the thesis' chapter-3 analysis uses G_w with W_r, W_a only).
     """
     t0 = time.perf_counter()
     scheme = get_scheme(scheme_name)
     preset = _preset(plant)
     objective = FlatnessObjective(
-        scheme, preset, frequencies_hz=frequencies_hz, uncertainty=uncertainty, fixed=fixed
+        scheme, preset, frequencies_hz=frequencies_hz, uncertainty=uncertainty, fixed=fixed,
+        include_instrumentation=include_instrumentation,
     )
     if not objective.tunables:
         raise ValueError(f"nothing to tune: every field of {scheme_name} is fixed")

@@ -1,0 +1,45 @@
+"""Chapter-3 reproductions against the thesis (Table 3.8, Tables 3.2–3.6, (3.16), (3.48))."""
+from __future__ import annotations
+
+import math
+import warnings
+
+import pytest
+
+from nanopos_control.reproductions.chapter3 import TABLES, THESIS_PARAMS
+from nanopos_control.tuning import FlatnessObjective, get_scheme
+from nanopos_plant.models.presets import get_preset
+
+warnings.simplefilter("ignore")
+
+
+@pytest.mark.parametrize(
+    "table",
+    ["3.8", "3.4", "3.6", "(3.16)", "(3.48)", pytest.param("3.3", marks=pytest.mark.slow),
+     pytest.param("3.5", marks=pytest.mark.slow)],
+)
+def test_records_within_their_stated_tolerance(table: str) -> None:
+    records = TABLES[table](True)
+    assert records
+    for r in records:
+        print(f"{r.table} {r.row} {r.quantity}: ours {r.ours:.4g} thesis {r.thesis} ({r.rel_diff})")
+        if r.tolerance is not None:
+            assert r.rel_diff is not None and abs(r.rel_diff) <= r.tolerance, r
+        else:
+            assert r.note, r  # every record without a tolerance says why
+
+
+def test_table_3_8_inverse_gamma_is_not_claimed() -> None:
+    for r in TABLES["3.8"](True):
+        if r.quantity == "inverse_gamma_s":
+            assert math.isnan(r.ours) and "weights" in r.note
+
+
+@pytest.mark.slow
+def test_ppf_optimum_differs_but_thesis_point_is_no_flatter() -> None:
+    records = TABLES["3.2"](True)
+    ours = {r.quantity: r.ours for r in records}
+    objective = FlatnessObjective(get_scheme("ppf"), get_preset("table_3_1"), include_instrumentation=False)
+    j_ours, j_thesis = objective(ours), objective(THESIS_PARAMS["PPF"])
+    assert j_ours <= j_thesis  # our optimum is at least as flat by (3.14)
+    assert j_thesis <= 1.005 * j_ours  # … and the thesis' point is within 0.5 %: J is flat there
