@@ -1,0 +1,228 @@
+"""recorder — record topics to a rosbag2 bag (version 9, MCAP storage), like `ros2 bag record`.
+
+Subscriptions are raw (`raw=True`): the CDR bytes go to the bag as they came, with the
+publishers' offered QoS profiles and RIHS01 type hashes in the connection metadata, so
+`ros2 bag info/play`, Foxglove and the `mcap`/`rosbags` readers open the bag. New topics are
+picked up while recording (checked every `discovery_period_s`). Log times are the receive time
+on the node's clock: the system clock by default (rosbag2's default); with `use_sim_time:=true`
+the /clock of the stage.
+
+Finalisation: SIGINT or SIGTERM (or `duration_s` elapsed) closes the bag: MCAP summary,
+footer and `metadata.yaml`. Against SIGKILL or power loss the open chunk is written and flushed
+to the OS every `flush_interval_s`, so the MCAP data up to then survive; `nanopos bag info`
+reads such a bag and `nanopos bag reindex` makes it complete again.
+
+Topics: subscribes to `topics` (or every topic with `all_topics:=true`); publishes /diagnostics
+(messages written, bytes, topics).
+
+Parameters:
+  output (string, read-only): bag directory to create (must not exist); default
+      `rosbag2_YYYY_MM_DD-HH_MM_SS` in the working directory
+  topics (string[], read-only): topics to record
+  all_topics (bool, read-only): record every topic that appears
+  exclude (string[], read-only): topics never recorded (with all_topics)
+  queue_depth (int): history depth of each subscription (keep last)
+  discovery_period_s (float, s): how often to look for new publishers
+  flush_interval_s (float, s): longest time data stay in memory before reaching the file
+  duration_s (float, s): stop after this long (wall time), 0 = until stopped
+"""
+from __future__ import annotations
+
+import datetime
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec
+from nanopos_tools.bags import BagWriter
+
+_SPECS = [
+    ParameterSpec("output", "", "bag directory to create (empty: rosbag2_<date>-<time>)", read_only=True),
+    ParameterSpec("topics", [""], "topics to record", read_only=True),
+    ParameterSpec("all_topics", False, "record every topic that appears", read_only=True),
+    ParameterSpec("exclude", [""], "topics not recorded with all_topics", read_only=True),
+    ParameterSpec("queue_depth", 1000, "history depth of each subscription (keep last)", "messages", 1, 100000),
+    ParameterSpec("discovery_period_s", 0.2, "period of the check for new publishers", "s", 0.01, 60.0),
+    ParameterSpec("flush_interval_s", 0.5, "longest time recorded data stay in memory", "s", 0.01, 60.0),
+    ParameterSpec("duration_s", 0.0, "stop recording after this long (0: until stopped)", "s", 0.0, 1.0e7),
+]
+
+
+def _qos_time(duration: Any) -> QosTime:
+    ns = int(duration.nanoseconds)
+    if ns <= 0 or ns >= 0x7FFFFFFF * 10**9:  # rmw's "infinite"
+        return QosTime(0x7FFFFFFF, 0xFFFFFFFF)
+    return QosTime(ns // 10**9, ns % 10**9)
+
+
+def qos_to_bag(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile as the rosbags record written to metadata.yaml."""
+    def enum(kind: Any, value: Any) -> Any:
+        try:
+            return kind[value.name.upper()]
+        except KeyError:
+            return kind.UNKNOWN
+    return Qos(enum(QosHistory, profile.history), int(profile.depth), enum(QosReliability, profile.reliability),
+               enum(QosDurability, profile.durability), _qos_time(profile.deadline), _qos_time(profile.lifespan),
+               enum(QosLiveliness, profile.liveliness), _qos_time(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+def subscription_qos(offered: Sequence[QoSProfile], depth: int) -> QoSProfile:
+    """What rosbag2 does: reliable only if every publisher is, transient-local only if every one is."""
+    reliable = bool(offered) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
+    latched = bool(offered) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def default_bag_name() -> str:
+    return datetime.datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+class RecorderNode(NanoposNode):
+    __doc__ = __doc__
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder", _SPECS, **kwargs)
+        if "use_sim_time" not in getattr(self, "_parameter_overrides", {}):
+            # log times on the system clock unless asked otherwise (rosbag2's default)
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+        values = self.parameter_values()
+        self._wanted = {t if t.startswith("/") else "/" + t for t in values["topics"] if t}
+        self._all = bool(values["all_topics"])
+        self._exclude = {t if t.startswith("/") else "/" + t for t in values["exclude"] if t}
+        if not self._wanted and not self._all:
+            raise ValueError("recorder: give topics:=[...] or all_topics:=true")
+        self.output = Path(values["output"] or default_bag_name()).resolve()
+        if self.output.exists():
+            raise ValueError(f"recorder: output {self.output} exists already, not overwriting")
+        self.writer = BagWriter(self.output, flush_interval_s=float(values["flush_interval_s"]),
+                                custom_data={"recorder": "nanopos_tools/recorder"})
+        self._depth = int(values["queue_depth"])
+        self._recorded: dict[str, Any] = {}
+        self._skipped: dict[str, str] = {}
+        self._started = time.monotonic()
+        self._duration = float(values["duration_s"])
+        self.done = False
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self.create_timer(float(values["discovery_period_s"]), self._discover, clock=steady)
+        self._flush_timer = self.create_timer(float(values["flush_interval_s"]), self._periodic, clock=steady)
+        self.get_logger().info(f"recording to {self.output}")
+        self._discover()
+
+    # -- topics ---------------------------------------------------------------------------------
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped:
+                continue
+            if not (topic in self._wanted or (self._all and topic not in self._exclude)):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # only subscribers so far: wait for a publisher to learn its QoS
+            self._subscribe(topic, types[0], publishers)
+
+    def _subscribe(self, topic: str, msgtype: str, publishers: Sequence[Any]) -> None:
+        try:
+            cls = _message_class(msgtype)
+        except (ImportError, AttributeError) as error:
+            self._skip(topic, f"type {msgtype} not importable ({error})")
+            return
+        offered = [p.qos_profile for p in publishers]
+        hashes = {str(p.topic_type_hash) for p in publishers if str(p.topic_type_hash).startswith("RIHS01_")}
+        try:
+            self.writer.add_topic(topic, msgtype, [qos_to_bag(p) for p in offered],
+                                  type_hash=next(iter(hashes)) if len(hashes) == 1 else None)
+        except ValueError as error:
+            self._skip(topic, str(error))
+            return
+        self._recorded[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), subscription_qos(offered, self._depth),
+            raw=True)
+        self.get_logger().info(f"subscribed to {topic} [{msgtype}]")
+
+    def _skip(self, topic: str, reason: str) -> None:
+        self._skipped[topic] = reason
+        self.get_logger().warning(f"not recording {topic}: {reason}")
+        self.set_status(STATUS_WARN, f"not recording {topic}: {reason}")
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+
+    # -- housekeeping ---------------------------------------------------------------------------
+    def _periodic(self) -> None:
+        self.writer.flush()
+        if self.status[0] == STATUS_OK:
+            self.set_status(STATUS_OK, "recording", self.summary())
+        if self._duration and time.monotonic() - self._started >= self._duration:
+            self.done = True
+
+    def summary(self) -> dict[str, Any]:
+        return {"output": str(self.output), "messages": self.writer.message_count,
+                "bytes": self.writer.bytes_written, "topics": len(self._recorded)}
+
+    def close(self) -> None:
+        """Finish the bag (summary, footer, metadata.yaml); safe to call twice."""
+        if not self.writer.closed:
+            self.writer.close()
+            counts = ", ".join(f"{t}: {n}" for t, n in self.writer.counts.items()) or "no topics"
+            print(f"recorder: wrote {self.writer.message_count} messages to {self.output} ({counts})",
+                  file=sys.stderr, flush=True)
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _message_class(type_name: str) -> Any:
+    import importlib
+
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def make_executor() -> Any:
+    """The EventsExecutor (several thousand raw messages per second on one core), else the default."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args if args is not None else sys.argv)
+    node: RecorderNode | None = None
+    try:
+        node = RecorderNode()
+        executor = make_executor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.done:
+            executor.spin_once(timeout_sec=0.1)  # a spin_once loop: shutdown from a signal behaves
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
