@@ -39,7 +39,7 @@ from nanopos_control.analysis import (
     loop_plant,
 )
 from nanopos_control.laws.proportional_integral import ProportionalIntegral, ProportionalIntegralParams
-from nanopos_control.laws.repetitive import RepetitiveParams, q_filter, q_r_state_space, r_filter, wt_filter
+from nanopos_control.laws.repetitive import RepetitiveParams, filter_responses, q_r_state_space
 from nanopos_control.tuning.optimise import cost_frequencies_hz
 
 FloatArray = NDArray[np.float64]
@@ -106,7 +106,7 @@ def minmax_real_part_cutoff(
     integral_gain: float,
     plant: LoopPlant | None = None,
     bounds_hz: tuple[float, float] = (50.0, 50e3),
-    points: int = 200,
+    points: int = 60,
 ) -> tuple[float, float]:
     """(f_c, max Re λ) minimising the largest closed-loop real part over the filter cut-off (4.20).
 
@@ -146,7 +146,7 @@ def integral_gain_limit(
     for _ in range(200):
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-        if hi / lo < 1 + 1e-9:
+        if hi / lo < 1 + 1e-7:
             break
     return lo
 
@@ -343,13 +343,14 @@ def rc_frequency_data(
     """Evaluate the RC filters and the PI loop's T̄, S̄ on a grid. `loop` is a ClosedLoop or T̄."""
     f = frequencies_hz if frequencies_hz is not None else default_rc_frequencies_hz()
     t_sys = measured_complementary(loop) if isinstance(loop, ClosedLoop) else loop
-    t = frequency_response(t_sys, f)
+    t = modal_response(t_sys, f)
     w = TWO_PI * np.asarray(f, dtype=float)
+    q, r, wt = filter_responses(rc, w)
     return RCFrequencyData(
         omega=w,
-        q=frequency_response(q_filter(rc), f),
-        r=frequency_response(r_filter(rc), f),
-        wt=frequency_response(wt_filter(rc), f),
+        q=q,
+        r=r,
+        wt=wt,
         t_bar=t,
         s_bar=1.0 - t,
         delta_w=None if uncertainty is None else frequency_response(uncertainty, f),
@@ -358,11 +359,8 @@ def rc_frequency_data(
 
 def with_filters(data: RCFrequencyData, rc: RepetitiveParams) -> RCFrequencyData:
     """The same loop data with the RC filters of `rc` (cheap re-evaluation for tuning)."""
-    f = data.omega / TWO_PI
-    return replace(
-        data, q=frequency_response(q_filter(rc), f), r=frequency_response(r_filter(rc), f),
-        wt=frequency_response(wt_filter(rc), f),
-    )
+    q, r, wt = filter_responses(rc, data.omega)
+    return replace(data, q=q, r=r, wt=wt)
 
 
 def criterion_4_9(data: RCFrequencyData) -> float:
@@ -452,7 +450,7 @@ def delay_tuning_cost(
     J(τ_δ)² = Σ_k |c_k|² |Z̃(jω_k)|². `one_period` holds one period of r on a uniform grid.
     """
     omega, power = periodic_spectrum(one_period, period_s)
-    q = frequency_response(q_filter(rc), omega / TWO_PI)
+    q = filter_responses(rc, omega)[0]
 
     def cost(tau_delta: float) -> float:
         z = 1.0 - q * np.exp(1j * omega * tau_delta)
@@ -513,9 +511,8 @@ def rc_noise(
     t_sys = measured_complementary(loop)
     df = 1.0 / (modified_delay_s * points_per_comb)
     f: FloatArray = np.arange(1, int(max_frequency_hz / df) + 1, dtype=float) * df
-    t = frequency_response(t_sys, f)
-    q = frequency_response(q_filter(rc), f)
-    r = frequency_response(r_filter(rc), f)
+    t = modal_response(t_sys, f)
+    q, r, _ = filter_responses(rc, TWO_PI * f)
     e = np.exp(-1j * TWO_PI * f * modified_delay_s)
     t_rc = t * (1 - (q - r) * e) / (1 - (q - t * r) * e)
     a, b = np.abs(q - r), np.abs(q - t * r)

@@ -150,10 +150,26 @@ def q_r_state_space(params: RepetitiveParams) -> control.StateSpace:
     return control.ss(wq * np.asarray(a), wq * np.asarray(b), c, d)
 
 
+def filter_responses(
+    params: RepetitiveParams, omega: NDArray[np.float64]
+) -> tuple[NDArray[np.complex128], NDArray[np.complex128], NDArray[np.complex128]]:
+    """(Q, R, W_T)(jω) from the normalised Butterworth polynomials (fast, well conditioned):
+    Q = 1/a_Q(jω/ω_Q), W_T = k_T⁻¹/a_T(jω/ω_T), R = W_T⁻¹Q (4.10)."""
+    _, aq = signal.butter(int(params.q_order), 1.0, btype="low", analog=True)
+    _, at = signal.butter(int(params.wt_order), 1.0, btype="low", analog=True)
+    w = np.asarray(omega, dtype=float)
+    den_q = np.polyval(aq, 1j * w / (2 * math.pi * params.q_cutoff_hz)) / aq[-1]
+    den_t = np.polyval(at, 1j * w / (2 * math.pi * params.wt_cutoff_hz)) / at[-1]
+    q = 1.0 / den_q
+    wt = 1.0 / (params.wt_gain * den_t)
+    r = params.wt_gain * den_t * q
+    return (np.asarray(q, dtype=np.complex128), np.asarray(r, dtype=np.complex128),
+            np.asarray(wt, dtype=np.complex128))
+
+
 def gamma_response(params: RepetitiveParams, omega: NDArray[np.float64]) -> NDArray[np.complex128]:
     """Γ(jω) of (4.6) with the exact continuous delay e^{-jωτ̃_p}."""
-    q = np.asarray(q_filter(params)(1j * omega), dtype=complex)
-    r = np.asarray(r_filter(params)(1j * omega), dtype=complex)
+    q, r, _ = filter_responses(params, omega)
     delay = np.exp(-1j * omega * params.modified_delay_s)
     return np.asarray(r * delay / (1.0 - q * delay), dtype=np.complex128)
 
