@@ -34,8 +34,10 @@ def available_tables() -> dict[str, TableFunction]:
     return dict(sorted(tables.items(), key=lambda item: _table_key(item[0])))
 
 
-def _table_key(table: str) -> tuple:
-    return tuple(int(p) if p.isdigit() else p for p in table.replace("-", ".").split("."))
+def _table_key(table: str) -> tuple[tuple[int, str], ...]:
+    """Sort "2.2" < "3.8" < "3.16" and equation ids like "(3.48)" beside their chapter."""
+    parts = table.strip("()").replace("-", ".").split(".")
+    return tuple((int(p), "") if p.isdigit() else (10**6, p) for p in parts) + ((0, table),)
 
 
 @dataclass
