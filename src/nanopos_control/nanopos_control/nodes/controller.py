@@ -129,6 +129,8 @@ class ControllerNode(NanoposNode):
         self._applied = values
         # composed mode: the loop node sets this to forward stage requirements in-process
         self.on_requirements: Callable[[dict[str, Any]], None] | None = None
+        # the loop's next sample index (for the log of applied changes); the composed loop sets it
+        self.sample_index: Callable[[], int] = lambda: self._next_k
         self._actuation_pub = self.create_publisher(
             ActuationFrame, topics.axis_topic(self.axis, topics.ACTUATION), topics.frame_qos())
         self._stage_client: AsyncParameterClient | None = None
@@ -192,7 +194,7 @@ class ControllerNode(NanoposNode):
                 self.port.bind(self.law)
         self._applied = dict(values)
         requirements = self.stage_requirements()
-        self.get_logger().info(f"applied {params}")
+        self.get_logger().info(f"applied at sample {self.sample_index()}: {params}")
         if requirements != old_requirements:
             self._forward_requirements(requirements)
 

@@ -34,6 +34,7 @@ from dataclasses import replace
 from typing import Any
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -72,6 +73,8 @@ def base_specs() -> list[ParameterSpec]:
                       "samples", 0, 1, read_only=True),
         ParameterSpec("duration_s", 0.0, "distributed mode: stop after this much simulated time (0 = run "
                       "until stopped)", "s", 0.0, 1e6),
+        ParameterSpec("wait_for_subscriptions", 0, "start stepping only once /<axis>/measurement has this "
+                      "many subscriptions (e.g. a recorder that must see sample 0)", "", 0, 100, read_only=True),
         ParameterSpec("actuation_timeout_s", 2.0, "distributed mode: watchdog on the wait for u_k",
                       "s", 1e-3, 600.0),
         ParameterSpec("safe_ramp_rate_v_per_s", 1000.0, "ramp rate of the actuator command to 0 V in the "
@@ -409,16 +412,27 @@ class StageNode(NanoposNode):
         self._statistics_pub.publish(self.statistics.message(
             self.kernel.k, self.sample_rate_hz, self.kernel.counters(), self.safe.active))
 
+    def wait_for_delivery(self, timeout_s: float = 2.0) -> None:
+        """Before exiting: let reliable subscribers acknowledge the last frames (they would be lost)."""
+        limit = Duration(seconds=timeout_s)
+        for publisher in (self._measurement_pub, self._statistics_pub, self._events_pub):
+            publisher.wait_for_all_acked(limit)
+
     # -- the distributed lockstep ---------------------------------------------------------
     def _on_lockstep_actuation(self, msg: ActuationFrame) -> None:
         k = int(msg.first_sample)
         if k >= self.kernel.k and len(msg.control_voltage):
             self._inbox.setdefault(k, []).append(float(msg.control_voltage[0]))
 
+    def subscribers_ready(self) -> bool:
+        """/<axis>/measurement has the `wait_for_subscriptions` subscriptions asked for."""
+        wanted = int(self._applied["wait_for_subscriptions"])
+        return wanted == 0 or self._measurement_pub.get_subscription_count() >= wanted
+
     def _peers_ready(self) -> bool:
         meas = topics.axis_topic(self.axis, topics.LOCKSTEP_MEASUREMENT)
         act = topics.axis_topic(self.axis, topics.LOCKSTEP_ACTUATION)
-        return (self.count_subscribers(meas) >= 1
+        return (self.subscribers_ready() and self.count_subscribers(meas) >= 1
                 and self.count_publishers(act) >= int(self._applied["lockstep_sources"]))
 
     def _wait_for_u(self, executor: SingleThreadedExecutor, k: int, y: StageSample, started: bool) -> float | None:
@@ -477,6 +491,7 @@ class StageNode(NanoposNode):
             k = kernel.k
             if duration > 0 and k >= round(duration * fs):
                 self._flush(samples)
+                self.wait_for_delivery()
                 self.get_logger().info(f"duration {duration:g} s reached at sample {k}")
                 return 0
             if k % n_frame == 0 and samples == []:

@@ -1,0 +1,186 @@
+"""Composition: nanopos nodes created in one process and their kernels stepped as one loop.
+
+`find_node(name)` locates the node class of an executable name (`stage`, `trajectory`,
+`di_controller`, …) in the nanopos packages (module `<pkg>.nodes.<name>_node` exposing
+`NODE_CLASS`). `ComposedLoop` creates the nodes — each keeps the name, parameters, services and
+topics it has when run alone — builds the ClosedLoop kernel from their kernels (reference →
+feed-forward → feedback → plant) and steps it frame by frame: run_frame, publish each node's
+frame, /clock and the loop statistics, answer pending callbacks (parameter services, stage
+events), and apply accepted parameter changes at the frame boundary.
+
+`run_frame` of the kernel holds the per-sample Python loop; a compiled fast path can replace it
+without changing this module, which only sees frames.
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
+
+from nanopos_plant.loop import ClosedLoop, LoopFrame
+from nanopos_plant.nodes import frames
+from nanopos_plant.nodes.common import STATUS_ERROR, NanoposNode
+from nanopos_plant.nodes.stage_node import StageNode
+from nanopos_plant.nodes.trajectory_node import TrajectoryNode
+
+PACKAGES = ("nanopos_plant", "nanopos_control", "nanopos_ident", "nanopos_tools", "nanopos_bringup")
+
+
+@dataclass(frozen=True)
+class NodeEntry:
+    """Where a composable node lives."""
+
+    name: str
+    package: str
+    module: ModuleType
+    node_class: type
+
+
+def find_node(name: str) -> NodeEntry:
+    """The node class behind executable `name` (raises ValueError listing where it looked)."""
+    if not name or not name.replace("_", "").isalnum():
+        raise ValueError(f"node name {name!r} is not an executable name like 'stage' or 'di_controller'")
+    for package in PACKAGES:
+        module_name = f"{package}.nodes.{name}_node"
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            if error.name is not None and module_name.startswith(error.name):
+                continue
+            raise
+        node_class = getattr(module, "NODE_CLASS", None)
+        if node_class is None:
+            raise ValueError(f"{module_name} has no NODE_CLASS: it cannot be composed")
+        return NodeEntry(name, package, module, node_class)
+    raise ValueError(f"no node '{name}' in {', '.join(PACKAGES)} (looked for <pkg>.nodes.{name}_node)")
+
+
+def drain(executor: Executor, max_callbacks: int = 100) -> int:
+    """Run the callbacks that are ready now (parameter services, events, …) without waiting."""
+    done = 0
+    while done < max_callbacks:
+        try:
+            handler, _entity, _node = executor.wait_for_ready_callbacks(0.0)
+        except (TimeoutException, ShutdownException, ConditionReachedException):
+            break
+        handler()
+        exception = handler.exception()
+        if exception is not None:
+            raise exception
+        done += 1
+    return done
+
+
+class ComposedLoop:
+    """The nodes of one composed loop and the ClosedLoop kernel built from them."""
+
+    def __init__(self, names: list[str]) -> None:
+        if len(set(names)) != len(names):
+            raise ValueError(f"nodes lists a node twice: {names}")
+        self.nodes: list[NanoposNode] = []
+        try:
+            for name in names:
+                entry = find_node(name)
+                kwargs: dict[str, Any] = {"node_name": name}
+                if entry.node_class is StageNode:
+                    kwargs["mode"] = "composed"
+                self.nodes.append(entry.node_class(**kwargs))
+            self._wire()
+        except Exception:
+            self.destroy()
+            raise
+
+    def _wire(self) -> None:
+        from nanopos_control.nodes.controller import ControllerNode
+
+        stages = [n for n in self.nodes if isinstance(n, StageNode)]
+        trajectories = [n for n in self.nodes if isinstance(n, TrajectoryNode)]
+        if len(stages) != 1 or len(trajectories) != 1:
+            raise ValueError(f"a composed loop needs exactly one stage and one trajectory node, got "
+                             f"{len(stages)} and {len(trajectories)}")
+        self.stage, self.trajectory = stages[0], trajectories[0]
+        self.controllers = [n for n in self.nodes if isinstance(n, ControllerNode)]
+        fs, n = self.stage.sample_rate_hz, self.stage.frame_size
+        for node in [self.trajectory, *self.controllers]:
+            node_fs, node_n = node.sample_rate_hz, node.frame_size  # type: ignore[attr-defined]
+            if abs(node_fs - fs) > 1e-9 * fs or node_n != n:
+                raise ValueError(f"{node.get_name()} runs at sample_rate_hz {node_fs:g}, frame_size {node_n} but "
+                                 f"the stage at {fs:g}, {n}: set both (e.g. in the /** section of the params file)")
+            if node.axis != self.stage.axis:  # type: ignore[attr-defined]
+                raise ValueError(f"{node.get_name()} is on axis {node.axis!r}, the stage on "  # type: ignore[attr-defined]
+                                 f"{self.stage.axis!r}")
+        for controller in self.controllers:
+            self.stage.require(controller.stage_requirements())
+            controller.on_requirements = self._requirements_callback(controller)
+        self.stage.frame_boundary()  # the requirements are in force from sample 0 on
+        feedforward = [c.port for c in self.controllers if c.binding.role == "feedforward"]
+        feedback = [c.port for c in self.controllers if c.binding.role != "feedforward"]
+        publishers = [c for c in self.controllers if c.binding.role != "feedforward"] or self.controllers
+        self._actuation_node = publishers[0] if publishers else None
+        self.loop = ClosedLoop(self.stage.stage, self.trajectory.trajectory, feedforward=feedforward,
+                               feedback=feedback, computational_delay=int(self.stage._applied["computational_delay"]),
+                               frame_size=n)
+        self._amplifier_gain = float(self.stage.kernel.chain.amplifier.gain)
+        for controller in self.controllers:
+            controller.sample_index = lambda: self.loop.k
+        self.stage.statistics.mode = "composed" if self.controllers else "open_loop"
+
+    def _requirements_callback(self, controller: NanoposNode) -> Any:
+        def forward(requirements: dict[str, Any]) -> None:
+            try:
+                self.stage.require(requirements)
+            except ValueError as error:
+                controller.get_logger().error(f"the stage rejected {requirements}: {error}")
+                controller.set_status(STATUS_ERROR, f"stage requirements rejected: {error}")
+        return forward
+
+    @property
+    def k(self) -> int:
+        """Next sample index."""
+        return self.loop.k
+
+    def frame_boundary(self) -> None:
+        """Step 7: controllers first (they may set stage parameters), then the trajectory, then the stage."""
+        for node in self.nodes:
+            if node is not self.stage:
+                node.apply_pending()
+        self.stage.frame_boundary()
+
+    def step_frame(self, n: int | None = None) -> tuple[LoopFrame, float]:
+        """Apply pending changes, run one frame and publish it; returns the frame and its compute time."""
+        self.frame_boundary()
+        start = time.perf_counter()
+        frame = self.loop.run_frame(n)
+        compute = time.perf_counter() - start
+        self.publish(frame)
+        return frame, compute
+
+    def publish(self, frame: LoopFrame) -> None:
+        fs, k0 = self.stage.sample_rate_hz, frame.k0
+        self.stage.publish_measurement(frames.MeasurementArrays(
+            k0, fs, displacement=frame.displacement, force_voltage=frame.force_voltage, charge=frame.charge,
+            shunt_voltage=frame.shunt_voltage, applied_voltage=frame.applied_voltage,
+            true_displacement=frame.true_displacement))
+        self.trajectory.publish_frame(frames.ReferenceArrays(k0, fs, frame.r, frame.rdot, frame.rddot))
+        if self._actuation_node is not None:
+            self._actuation_node.publish_actuation(frames.ActuationArrays(
+                k0, fs, frame.u, frame.u_ff, frame.u_dac / self._amplifier_gain))
+        self.stage.publish_clock(k0 + frame.n)
+
+    def wait_for_delivery(self, timeout_s: float = 2.0) -> None:
+        """Let reliable subscribers acknowledge the last frames before the process exits."""
+        self.stage.wait_for_delivery(timeout_s)
+        limit = Duration(seconds=timeout_s)
+        self.trajectory._pub.wait_for_all_acked(limit)
+        for controller in self.controllers:
+            controller._actuation_pub.wait_for_all_acked(limit)
+
+    def destroy(self) -> None:
+        for node in self.nodes:
+            node.destroy_node()
+        self.nodes = []

@@ -1,0 +1,183 @@
+"""The loop container: a closed loop of nanopos nodes, composed in this process or distributed.
+
+    nanopos run nanopos_bringup loop --ros-args -p nodes:="[stage, trajectory, di_controller]" \
+        --params-file experiment.yaml
+
+mode composed (default): the listed nodes are created in this process, each with its own name,
+parameters, services and topics exactly as when run alone; the loop kernel is stepped frame by
+frame (see nanopos_bringup.composition) and between frames the executor answers parameter
+services and stage events without waiting; accepted parameter changes apply at the next frame
+boundary.
+
+mode distributed: every listed node runs as its own process (`nanopos run <pkg> <name>` with this
+command's --ros-args), the stage and controllers in lockstep over DDS one sample per exchange.
+This node supervises them and exits with the stage's exit code once the stage stops
+(duration_s reached), or stops them all on SIGINT/SIGTERM.
+
+Parameters of the loop node:
+  nodes             string[]  nodes of the loop (default [stage, trajectory, di_controller])
+  duration_s        s         simulated time to run; 0 = until stopped; when reached, exit 0
+  real_time_factor  -         0 = as fast as possible; 1 = simulated time keeps pace with the wall
+  mode              composed | distributed (read-only)
+Topics: those of the composed nodes (/<axis>/measurement, /<axis>/reference, /<axis>/actuation,
+/<axis>/loop_statistics, /<axis>/stage_events, /clock) and /diagnostics.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+import rclpy
+from ament_index_python.packages import get_package_prefix
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+from nanopos_bringup.composition import ComposedLoop, drain, find_node
+from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec
+
+MODES = ("composed", "distributed")
+DRAIN_PERIOD_S = 0.003  # ready callbacks (parameter services, events, /clock) are run this often
+LOOP_SPECS = [
+    ParameterSpec("nodes", ["stage", "trajectory", "di_controller"], "nodes of the loop, by executable name"),
+    ParameterSpec("duration_s", 0.0, "simulated time to run (0 = until stopped)", "s", 0.0, 1e6),
+    ParameterSpec("real_time_factor", 0.0, "pace of simulated time against the wall (0 = as fast as possible)",
+                  "-", 0.0, 1e3),
+    ParameterSpec("mode", "composed", "where the nodes run", read_only=True, choices=MODES),
+]
+
+
+class LoopNode(NanoposNode):
+    """The container node (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("loop", LOOP_SPECS)
+        self.values = self.parameter_values()
+
+    def validate_parameters(self, values: Any) -> None:
+        if not values["nodes"]:
+            raise ValueError("nodes must list at least the stage and a trajectory")
+
+    def apply_parameters(self, values: Any) -> None:
+        self.values = dict(values)
+
+
+def _ros_args(argv: list[str]) -> list[str]:
+    """This process' --ros-args … (passed on to the nodes of the distributed mode)."""
+    if "--ros-args" not in argv:
+        return []
+    return argv[argv.index("--ros-args"):]
+
+
+def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
+    composed = ComposedLoop(list(loop_node.values["nodes"]))
+    try:
+        for node in composed.nodes:
+            executor.add_node(node)
+        stage = composed.stage
+        fs, n = stage.sample_rate_hz, stage.frame_size
+        loop_node.set_status(STATUS_OK, f"composed loop of {', '.join(loop_node.values['nodes'])}")
+        loop_node.get_logger().info(f"composed loop running: {', '.join(n.get_name() for n in composed.nodes)}, "
+                                    f"fs {fs:g} Hz, frame_size {n}")
+        while rclpy.ok() and not stage.subscribers_ready():
+            executor.spin_once(timeout_sec=0.05)
+        wall0 = last_drain = time.perf_counter()
+        k_start = composed.k
+        while rclpy.ok():
+            duration = float(loop_node.values["duration_s"])
+            end = round(duration * fs) if duration > 0 else None
+            k = composed.k
+            if end is not None and k >= end:
+                composed.wait_for_delivery()
+                loop_node.get_logger().info(f"duration {duration:g} s reached at sample {k}")
+                return 0
+            size = n if end is None else min(n, end - k)
+            frame, compute = composed.step_frame(size)
+            rtf = float(loop_node.values["real_time_factor"])
+            overrun = False
+            if rtf > 0:
+                deadline = wall0 + (composed.k - k_start) / fs / rtf
+                overrun = time.perf_counter() > deadline
+                while rclpy.ok() and time.perf_counter() < deadline:
+                    executor.spin_once(timeout_sec=max(0.0, deadline - time.perf_counter()))
+            else:
+                wall0, k_start = time.perf_counter(), composed.k  # pacing restarts if rtf is set later
+            stage.statistics.frame_done(frame.n, compute, overrun)
+            stage.publish_statistics()
+            now = time.perf_counter()
+            if now - last_drain > DRAIN_PERIOD_S:  # answer services without a wait, a few times per 10 ms
+                drain(executor)
+                last_drain = now
+        return 0
+    finally:
+        for node in composed.nodes:
+            executor.remove_node(node)
+        composed.destroy()
+
+
+def run_distributed(loop_node: LoopNode, executor: SingleThreadedExecutor, argv: list[str]) -> int:
+    args = _ros_args(argv)
+    children: dict[str, subprocess.Popen[bytes]] = {}
+    stage_name = None
+    try:
+        for name in loop_node.values["nodes"]:
+            entry = find_node(name)
+            path = os.path.join(get_package_prefix(entry.package), "lib", entry.package, name)
+            children[name] = subprocess.Popen([path, *args], start_new_session=False)
+            if entry.module.__name__.endswith("stage_node"):
+                stage_name = name
+        if stage_name is None:
+            raise ValueError("a distributed loop needs the stage node")
+        loop_node.get_logger().info(f"distributed loop: started {', '.join(children)} as processes")
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+            code = children[stage_name].poll()
+            if code is not None:
+                loop_node.get_logger().info(f"the stage exited with {code}")
+                return code
+            for name, child in children.items():
+                if child.poll() is not None and name != stage_name:
+                    loop_node.get_logger().warning(f"{name} exited with {child.returncode}")
+        return 0
+    finally:
+        for child in children.values():
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+        for child in children.values():
+            try:
+                child.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(argv if argv is not None else sys.argv)
+    rclpy.init(args=argv)
+    loop_node: LoopNode | None = None
+    code = 0
+    try:
+        loop_node = LoopNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(loop_node)
+        if loop_node.values["mode"] == "distributed":
+            code = run_distributed(loop_node, executor, argv)
+        else:
+            code = run_composed(loop_node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        code = 1
+    finally:
+        if loop_node is not None:
+            loop_node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    raise SystemExit(code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""Composed and distributed loops give the same samples; a dead controller trips the stage's watchdog.
+
+The loop runs DI (Table 3.6) on the Table 3.1 stage at 100 kHz with every noise source on and
+seed 0. The measurement frames are received over DDS by a subscriber in this test process.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="needs the ROS environment: source env.sh")
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from nanopos_msgs.msg import StageMeasurementFrame  # noqa: E402
+from nanopos_plant.models.samples import MEASUREMENT_CHANNELS  # noqa: E402
+from nanopos_plant.nodes import frames, topics  # noqa: E402
+
+pytestmark = pytest.mark.ros
+N_SAMPLES = 2000  # 0.02 s at 100 kHz
+LOOP_ARGS = ("-p", "nodes:=[stage, trajectory, di_controller]", "-p", f"duration_s:={N_SAMPLES / 100e3}",
+             "-p", "wait_for_subscriptions:=1", "-p", "seed:=7")
+
+
+class FrameRecorder:
+    """Subscribes /x/measurement in this process (its own context on the test's domain)."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("test_recorder", context=self.context)
+        self.frames: dict[int, frames.MeasurementArrays] = {}
+        self.node.create_subscription(StageMeasurementFrame, topics.axis_topic("x", topics.MEASUREMENT),
+                                      self._on_frame, topics.frame_qos())
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_frame(self, msg: StageMeasurementFrame) -> None:
+        frame = frames.measurement_from_msg(msg)
+        self.frames[frame.first_sample] = frame
+
+    def _spin(self) -> None:
+        while not self._stop:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def samples(self) -> int:
+        return sum(len(f) for f in self.frames.values())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        ordered = [self.frames[k] for k in sorted(self.frames)]
+        assert ordered and ordered[0].first_sample == 0, "the first frame (sample 0) was not received"
+        for a, b in itertools.pairwise(ordered):
+            assert b.first_sample == a.end_sample, f"frame gap between {a.end_sample} and {b.first_sample}"
+        return {c: np.concatenate([getattr(f, c) for f in ordered]) for c in MEASUREMENT_CHANNELS}
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=5)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def _run_loop(ros_session, mode: str) -> dict[str, np.ndarray]:
+    recorder = FrameRecorder(ros_session.domain_id)
+    try:
+        process = ros_session.start_node("nanopos_bringup", "loop", *LOOP_ARGS, "-p", f"mode:={mode}")
+        deadline = time.monotonic() + 45
+        while process.alive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not process.alive(), f"{mode} loop did not finish:\n{process.output()}"
+        assert process.process.returncode == 0, process.output()
+        assert ros_session.wait_until(lambda: recorder.samples() >= N_SAMPLES, 10), (
+            f"received {recorder.samples()} samples\n{process.output()}")
+        return recorder.arrays()
+    finally:
+        recorder.close()
+
+
+def test_composed_and_distributed_loops_give_the_same_samples(ros_session):
+    composed = _run_loop(ros_session, "composed")
+    distributed = _run_loop(ros_session, "distributed")
+    assert len(composed["displacement"]) == len(distributed["displacement"]) == N_SAMPLES
+    for channel in MEASUREMENT_CHANNELS:
+        a, b = composed[channel], distributed[channel]
+        scale = max(float(np.max(np.abs(a))), 1e-300)
+        # the same float operations in the same order in both modes; 1e-12 leaves room only for
+        # a reordered sum of feed-forward and feedback terms, which this loop does not have
+        assert np.max(np.abs(a - b)) <= 1e-12 * scale, channel
+    # and the loop did something: the DI loop follows the 1 µm triangle within 2 ms
+    assert np.max(np.abs(composed["true_displacement"])) > 0.2e-6
+
+
+def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_session):
+    common = ("-p", "actuation_timeout_s:=0.5", "-p", "safe_ramp_rate_v_per_s:=1e6")
+    stage = ros_session.start_node("nanopos_plant", "stage", *common)
+    ros_session.start_node("nanopos_plant", "trajectory")
+    controller = ros_session.start_node("nanopos_control", "di_controller")
+    assert stage.wait_for_output("lockstep running", 30), stage.output()
+    controller.signal(signal.SIGKILL)
+    assert stage.wait_for_output("safe state at sample", 20), stage.output()
+    assert stage.wait_for_output("holding 0 V", 10), stage.output()
+    stats = ros_session.nanopos("topic", "echo", "/x/loop_statistics", "--once", "--json", "--timeout", "10")
+    assert stats.returncode == 0, stats.stderr
+    record = json.loads(stats.stdout.splitlines()[0])
+    assert record["safe_state"] is True and record["watchdog_trips"] == 1 and record["mode"] == "distributed"
+    diagnostics = ros_session.nanopos("topic", "echo", "/diagnostics", "--json", "--timeout", "10", "--count", "6")
+    statuses = [json.loads(line)["status"][0] for line in diagnostics.stdout.splitlines() if line.strip()]
+    assert any(s["name"] == "/stage" and s["level"] == 2 and "safe state" in s["message"] for s in statuses), statuses
+    assert stage.alive()
+    assert stage.stop() == 0
