@@ -2,6 +2,8 @@
 tunings, per-sample = batch, projection / non-finite handling and parameter validation."""
 from __future__ import annotations
 
+from typing import Any
+
 import control
 import numpy as np
 import pytest
@@ -88,7 +90,7 @@ def test_ekfs_converge_fast_with_the_prbs_tuning(kind: str, prbs_signals: tuple[
 def test_per_sample_update_equals_batch(prbs_signals: tuple[np.ndarray, np.ndarray]) -> None:
     z, phi = prbs_signals
     n = 3000
-    pairs = [
+    pairs: list[tuple[Any, Any, str]] = [
         (IntegralAdaptiveLaw(_ial_params(), FS), IntegralAdaptiveLaw(_ial_params(), FS), "reg"),
         (ModifiedLeastSquares(_rls_params(), FS), ModifiedLeastSquares(_rls_params(), FS), "reg"),
         (HybridEKF(HybridEKFParams.from_thesis_units(Q2_UM, 1.6e-6, THETA0_UM), FS),

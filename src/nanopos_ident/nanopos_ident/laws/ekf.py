@@ -21,9 +21,10 @@ from typing import Any
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds, all_finite, project_step
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RecursiveEstimator
-from numpy.typing import ArrayLike, NDArray
 
 HOLDS = ("linear", "zoh")
 N_AUG = 5  # χ = [x1, x2, b0, a1, a0]
@@ -128,21 +129,33 @@ def model_f_and_jacobian(chi: NDArray[np.float64], u: float) -> tuple[NDArray[np
 @numba.njit(cache=True)
 def _rhs(s: NDArray[np.float64], u: float, y: float, q: NDArray[np.float64], r: float,
          correct: bool) -> NDArray[np.float64]:
-    chi = s[0:N_AUG]
-    p = s[N_AUG:].reshape((N_AUG, N_AUG))
-    f, jac = model_f_and_jacobian(chi, u)
-    fp = jac @ p
-    dp = fp + fp.T
-    for i in range(N_AUG):
-        dp[i, i] += q[i]  # + Q (D.3.1)
+    n = N_AUG
+    x1, x2, b0, a1, a0 = s[0], s[1], s[2], s[3], s[4]
+    p = s[n:].reshape((n, n))
+    # F has two non-zero rows (model_f_and_jacobian): row 0 = e₂ᵀ, row 1 = [−a₀, −a₁, u, −x₂, −x₁]
+    j1 = np.array([-a0, -a1, u, -x2, -x1])
+    fp = np.zeros((n, n))
+    for c in range(n):
+        fp[0, c] = p[1, c]
+        acc = 0.0
+        for m in range(n):
+            acc += j1[m] * p[m, c]
+        fp[1, c] = acc
     ds = np.empty(_N_STATE)
-    if correct:
-        k = p[:, 0] / r  # K = P Hᵀ R⁻¹ (D.3.1)
-        ds[0:N_AUG] = f + k * (y - chi[0])  # χ̂̇ = f + K(y − h(χ̂)) (D.3.1)
-        dp -= np.outer(k, p[0, :])  # − K H P (D.3.1)
-    else:
-        ds[0:N_AUG] = f
-    ds[N_AUG:] = dp.ravel()
+    ds[0] = x2  # ẋ₁ = x₂ (5.2)
+    ds[1] = -a0 * x1 - a1 * x2 + b0 * u  # ẋ₂ (5.2)
+    ds[2] = ds[3] = ds[4] = 0.0  # θ̇ = 0 (+ w): Wiener-process parameters (D.3.1)
+    innovation = y - x1
+    for i in range(n):
+        if correct:
+            ds[i] += p[i, 0] / r * innovation  # + K(y − h(χ̂)), K = P Hᵀ R⁻¹ (D.3.1)
+        for c in range(n):
+            v = fp[i, c] + fp[c, i]  # F P + P Fᵀ (D.3.1)
+            if correct:
+                v -= p[i, 0] * p[0, c] / r  # − K H P (D.3.1)
+            if i == c:
+                v += q[i]  # + Q (D.3.1)
+            ds[n + i * n + c] = v
     return ds
 
 

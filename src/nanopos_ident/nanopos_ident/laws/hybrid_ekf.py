@@ -19,6 +19,8 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_ident.laws.ekf import (
     N_AUG,
     _AugmentedEstimator,
@@ -30,7 +32,6 @@ from nanopos_ident.laws.ekf import (
 )
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace
-from numpy.typing import ArrayLike, NDArray
 
 
 @dataclass(frozen=True)
@@ -106,10 +107,15 @@ def hekf_step(s: NDArray[np.float64], prev: NDArray[np.float64], cur: NDArray[np
         return CODE_NONFINITE
     k = p[:, 0] / innovation_var  # K_k (D.3.2)
     new[0:N_AUG] = new[0:N_AUG] + k * (cur[1] - new[0])  # χ̂_k (D.3.2)
-    ikh = np.eye(N_AUG)
-    ikh[:, 0] -= k  # I − K H, H = [1, 0, 0, 0, 0]
-    p_post = ikh @ p @ ikh.T + r_d * np.outer(k, k)  # P_k, Joseph form (D.3.2)
-    new[N_AUG:] = p_post.ravel()
+    # P_k = (I − K H) P⁻ (I − K H)ᵀ + K R_d Kᵀ (D.3.2, Joseph form), H = [1, 0, 0, 0, 0]:
+    # (I − KH) P = P − k p₀ᵀ, where p₀ is row 0 of P
+    a = p.copy()
+    for i in range(N_AUG):
+        for c in range(N_AUG):
+            a[i, c] -= k[i] * p[0, c]
+    for i in range(N_AUG):
+        for c in range(N_AUG):
+            new[N_AUG + i * N_AUG + c] = a[i, c] - a[i, 0] * k[c] + r_d * k[i] * k[c]
     return accept(s, new, lower, upper)
 
 

@@ -24,6 +24,8 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds, all_finite, project_step
 from nanopos_ident.laws.regressor import (
     MICROMETRE,
@@ -32,7 +34,6 @@ from nanopos_ident.laws.regressor import (
     gain_matrix_to_si,
     theta_to_si,
 )
-from numpy.typing import ArrayLike, NDArray
 
 HOLDS = ("linear", "zoh")
 _N_STATE = 17  # θ(3), R(9), Q(3), S, W
@@ -101,14 +102,14 @@ class IntegralAdaptiveParams:
 @numba.njit(cache=True)
 def _rhs(s: NDArray[np.float64], phi: NDArray[np.float64], z: float, kappa: float,
          gamma: NDArray[np.float64], nw: NDArray[np.float64]) -> NDArray[np.float64]:
-    theta = s[0:3]
-    r = s[3:12].reshape((3, 3))
-    q = s[12:15]
-    m2 = 1.0 + np.sum(nw * phi * phi)  # (D.6)
+    m2 = 1.0 + nw[0] * phi[0] ** 2 + nw[1] * phi[1] ** 2 + nw[2] * phi[2] ** 2  # (D.6)
     ds = np.empty(_N_STATE)
-    ds[0:3] = -gamma * (r @ theta + q)  # θ̇ = −Γ(Rθ + Q) (D.5), Γ diagonal
-    ds[3:12] = (-kappa * r + np.outer(phi, phi) / m2).ravel()  # Ṙ (D.5)
-    ds[12:15] = -kappa * q - z * phi / m2  # Q̇ (D.5)
+    for i in range(3):
+        r_theta = s[3 + 3 * i] * s[0] + s[4 + 3 * i] * s[1] + s[5 + 3 * i] * s[2]
+        ds[i] = -gamma[i] * (r_theta + s[12 + i])  # θ̇ = −Γ(Rθ + Q) (D.5), Γ diagonal
+        for j in range(3):
+            ds[3 + 3 * i + j] = -kappa * s[3 + 3 * i + j] + phi[i] * phi[j] / m2  # Ṙ (D.5)
+        ds[12 + i] = -kappa * s[12 + i] - z * phi[i] / m2  # Q̇ (D.5)
     ds[15] = -kappa * s[15] + z * z / m2  # S, for the cost J
     ds[16] = -kappa * s[16] + 1.0  # W, the forgetting weight
     return ds

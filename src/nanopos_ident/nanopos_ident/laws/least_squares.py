@@ -18,6 +18,8 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_ident.laws.projection import (
     CODE_COVARIANCE_FROZEN,
     CODE_NONFINITE,
@@ -32,7 +34,6 @@ from nanopos_ident.laws.regressor import (
     gain_matrix_to_si,
     theta_to_si,
 )
-from numpy.typing import ArrayLike, NDArray
 
 HOLDS = ("linear", "zoh")
 _N_STATE = 12  # θ(3), P(9)
@@ -102,15 +103,18 @@ class LeastSquaresParams:
 @numba.njit(cache=True)
 def _rhs(s: NDArray[np.float64], phi: NDArray[np.float64], z: float, kappa: float,
          update_p: bool) -> NDArray[np.float64]:
-    theta = s[0:3]
-    p = s[3:12].reshape((3, 3))
-    p_phi = p @ phi
-    m2 = 1.0 + phi @ p_phi  # (D.4)
-    eps = (z - theta @ phi) / m2  # (D.2)
+    p_phi = np.empty(3)
+    for i in range(3):
+        p_phi[i] = s[3 + 3 * i] * phi[0] + s[4 + 3 * i] * phi[1] + s[5 + 3 * i] * phi[2]
+    m2 = 1.0 + phi[0] * p_phi[0] + phi[1] * p_phi[1] + phi[2] * p_phi[2]  # (D.4)
+    eps = (z - s[0] * phi[0] - s[1] * phi[1] - s[2] * phi[2]) / m2  # (D.2)
     ds = np.zeros(_N_STATE)
-    ds[0:3] = eps * p_phi  # θ̂̇ = P ε φ (D.3)
+    for i in range(3):
+        ds[i] = eps * p_phi[i]  # θ̂̇ = P ε φ (D.3)
     if update_p:
-        ds[3:12] = (kappa * p - np.outer(p_phi, p_phi) / m2).ravel()  # Ṗ (D.3)
+        for i in range(3):
+            for j in range(3):
+                ds[3 + 3 * i + j] = kappa * s[3 + 3 * i + j] - p_phi[i] * p_phi[j] / m2  # Ṗ (D.3)
     return ds
 
 

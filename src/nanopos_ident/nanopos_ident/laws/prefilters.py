@@ -142,9 +142,26 @@ def ss_step(
     u: NDArray[np.float64],
     y: NDArray[np.float64],
 ) -> None:
-    """One sample of x⁺ = A x + B u, y = C x + D u (x updated in place, y written)."""
-    y[:] = c @ x + d @ u
-    x[:] = a @ x + b @ u
+    """One sample of x⁺ = A x + B u, y = C x + D u (x updated in place, y written).
+
+    Explicit loops: for the few states of a pre-filter they beat BLAS calls by far."""
+    n, m, p = a.shape[0], b.shape[1], c.shape[0]
+    for i in range(p):
+        acc = 0.0
+        for j in range(n):
+            acc += c[i, j] * x[j]
+        for j in range(m):
+            acc += d[i, j] * u[j]
+        y[i] = acc
+    xn = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[i, j] * x[j]
+        for j in range(m):
+            acc += b[i, j] * u[j]
+        xn[i] = acc
+    x[:] = xn
 
 
 @numba.njit(cache=True)

@@ -22,6 +22,8 @@ from typing import Any
 
 import control
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from nanopos_ident.laws.prefilters import DiscreteFilter, relative_degree
 from nanopos_ident.laws.projection import (
     CODE_COVARIANCE_FROZEN,
@@ -31,7 +33,6 @@ from nanopos_ident.laws.projection import (
     describe_code,
     status_from_codes,
 )
-from numpy.typing import ArrayLike, NDArray
 
 MICROMETRE = 1e-6  # m; the thesis' signals and tunings are in µm
 

@@ -1,0 +1,74 @@
+"""Chapter 5 reproduced in simulation (quick size: 20 s, payload removed at 10 s)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nanopos_ident.reproductions import chapter5 as c5
+from nanopos_plant.reproduction import ReproductionRecord
+
+
+@pytest.fixture(scope="module")
+def quick_run() -> c5.Chapter5Run:
+    return c5.run(quick=True)
+
+
+def test_tables_are_registered_and_records_are_complete(quick_run: c5.Chapter5Run) -> None:
+    assert set(c5.TABLES) == {"5.1", "5.2"}
+    recs = c5.TABLES["5.2"](True)
+    assert all(isinstance(r, ReproductionRecord) for r in recs)
+    # 4 rows × (EKF, RLS, HEKF, IAL, Tab. 5.1); the IAL has no thesis value
+    assert len(recs) == 20
+    assert sum(r.thesis is None for r in recs) == 4
+    assert all(np.isfinite(r.ours) and r.ours > 0 for r in recs)
+    print("\n" + c5.rmse_table_markdown(True))  # ours / thesis side by side (pytest -s)
+
+
+def test_triangle_rmse_sits_at_the_noise_floor_like_table_5_2(quick_run: c5.Chapter5Run) -> None:
+    # Table 5.2: triangle-wave RMSE 1.65–1.72 nm for every estimator, with 1.26 nm measurement
+    # noise. Here the stage's sensor+ADC noise is ≈ 1.2 nm RMS, so the EKFs' fit must be within
+    # 2.5 nm, i.e. the model error adds at most ~2 nm in quadrature, as in the thesis.
+    for method in ("ekf", "hekf"):
+        for w in quick_run.results[("triangle", method)].windows:
+            assert w.rmse_m < 2.5e-9
+
+
+def test_prbs_estimates_track_the_payload_change(quick_run: c5.Chapter5Run) -> None:
+    # figs. 5.7: the EKFs settle near Table 5.1 for both configurations. Tolerance 2 % on the
+    # natural frequency (the thesis' EKF estimates differ from Table 5.1 by a similar amount) and
+    # 10 % on b₀ (the unmodelled 10 kHz amplifier and 100 kHz probe poles bias the fit).
+    for method in ("ekf", "hekf"):
+        payload, no_payload = (w.estimate for w in quick_run.results[("prbs", method)].windows)
+        assert payload.f0_hz == pytest.approx(423.0, rel=0.02)
+        assert no_payload.f0_hz == pytest.approx(483.0, rel=0.02)
+        assert payload.b0 == pytest.approx(0.808, rel=0.10)
+        assert no_payload.b0 == pytest.approx(1.07, rel=0.10)
+
+
+def test_ekf_prbs_fit_beats_the_initial_guess(quick_run: c5.Chapter5Run) -> None:
+    # The estimates must explain the response far better than θ₀ of §5.4.3 does (θ₀ puts the
+    # resonance at 390 Hz, so its PRBS RMSE is of the order of the response itself).
+    rec = quick_run.experiments["prbs"]
+    from nanopos_ident.laws.prefilters import signal_chain_filter
+    from nanopos_ident.offline import window_fit
+
+    theta0 = np.tile([0.5, 70.0, 6e6], (rec.time.size, 1))
+    base = window_fit(rec.time, rec.u_command, rec.displacement, theta0, rec.windows[0], c5.FS,
+                      signal_chain_filter(1e3))
+    ours = quick_run.results[("prbs", "ekf")].windows[0]
+    assert ours.rmse_m < 0.2 * base.rmse_m
+
+
+def test_figure_writes_a_png(quick_run: c5.Chapter5Run, tmp_path: Path) -> None:
+    out = c5.figure_estimates("prbs", tmp_path / "fig_5_7.png", quick=True)
+    assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_experiment_has_the_payload_removed_half_way(quick_run: c5.Chapter5Run) -> None:
+    rec = quick_run.experiments["triangle"]
+    assert rec.payload_off_s == pytest.approx(10.0)
+    assert rec.windows == ((7.5, 10.0), (17.5, 20.0))  # Δt₁, Δt₂ of §5.5.1 scaled to 20 s
+    # the triangle is 1 V at the actuator scale: ≈ b₀/a₀ · 1 V ≈ 0.114 µm of displacement
+    assert np.max(np.abs(rec.true_displacement[: 90_000])) == pytest.approx(0.114e-6, rel=0.1)
