@@ -136,23 +136,35 @@ def test_an_unstable_adaptive_law_is_contained() -> None:
     params = MracParams(theta0=PAYLOAD, adaptive_gain_thesis=gain)  # type: ignore[arg-type]
     law = ModelReferenceAdaptiveControl(params, FS)
     rec = run_loop(law, NO_PAYLOAD, 8000, triangle)
-    assert law.status.level in ("warn", "error") and "last good" in law.status.reason
+    assert law.status.level == "error" and "numerical stability limit" in law.status.reason
     box = default_bounds(PAYLOAD)
     assert np.all(law.controller_theta_p >= box.lower) and np.all(law.controller_theta_p <= box.upper)
     assert np.all(np.isfinite(rec["u"])) and np.max(np.abs(rec["y"])) < 4e-6
 
 
-def test_non_finite_estimates_are_rejected_when_unbounded() -> None:
+def test_huge_gain_without_bounds_is_stopped_before_estimates_become_non_finite() -> None:
     unbounded = ParameterBounds(lower=(-1e300,) * 3, upper=(1e300,) * 3)  # type: ignore[arg-type]
     gain = tuple(1e4 * g for g in (5e6, 5e1, 5e7))
     params = MracParams(theta0=PAYLOAD, adaptive_gain_thesis=gain, bounds=unbounded)  # type: ignore[arg-type]
     law = ModelReferenceAdaptiveControl(params, FS)
     rec = run_loop(law, NO_PAYLOAD, 8000, triangle)
-    assert law.status.level == "error" and law.status.rejected_samples > 0
-    assert "last good" in law.status.reason
-    assert np.max(np.abs(rec["y"][-1000:])) < 4e-6  # the last good law still tracks the 3 µm triangle
-    assert np.all(np.isfinite(law.controller_theta_p))
-    assert np.all(np.isfinite(rec["u"]))
+    assert law.status.level == "error" and "numerical stability limit" in law.status.reason
+    assert np.all(np.isfinite(law.theta_p)) and np.all(np.isfinite(law.controller_theta_p))
+    assert np.all(np.isfinite(rec["u"])) and np.max(np.abs(rec["y"][-1000:])) < 4e-6
+
+
+def test_non_finite_adaptive_law_updates_are_rejected_and_the_law_keeps_its_parameters() -> None:
+    law = ModelReferenceAdaptiveControl(MracParams(theta0=NO_PAYLOAD, controller_update_samples=0), FS)
+    loop = Loop(law, NO_PAYLOAD, triangle)
+    loop.run(400)
+    law.update_controller()
+    in_use = law.controller_theta_p
+    law.estimator.state[12] = math.inf  # Q[0] of (D.5) (integral_adaptive state layout θ, R, Q, …)
+    loop.run(200)
+    status = law.update_controller()
+    assert status.level == "error" and "non-finite update rejected" in status.reason
+    assert status.rejected_samples > 0
+    assert np.array_equal(law.controller_theta_p, in_use)
 
 
 def test_non_finite_measurement_holds_the_command_and_reports_error() -> None:
@@ -208,3 +220,18 @@ def test_a_diverging_command_restarts_from_theta0_and_holds_the_output() -> None
     rec = run_loop(law, NO_PAYLOAD, 800, triangle)  # 3 µm needs ≈ 28 V > 20 V: the guard must trip
     assert law.status.level == "error" and "diverged" in law.status.reason
     assert np.max(np.abs(rec["u"])) <= 20.0
+
+
+def test_a_stiff_adaptive_law_is_restarted_before_its_integrator_goes_unstable() -> None:
+    """4x the §6.4.2 Γ: λ_max(ΓR)·T_s crosses RK4's bound as R accumulates; the MRAC restarts the
+    adaptive law from the parameters in use instead of following a diverging estimate."""
+    gain = tuple(4.0 * g for g in (5e6, 5e1, 5e7))
+    law = ModelReferenceAdaptiveControl(MracParams(theta0=PAYLOAD, adaptive_gain_thesis=gain), FS)  # type: ignore[arg-type]
+    loop = Loop(law, NO_PAYLOAD, triangle)
+    reasons = []
+    for _ in range(20):
+        rec = loop.run(1000)
+        reasons.append(law.update_controller().reason)
+    assert any("numerical stability limit" in r for r in reasons)
+    assert np.max(np.abs(rec["y"])) < 3.2e-6  # still tracking the 3 µm triangle
+    assert law.controller_theta_p[0] == pytest.approx(NO_PAYLOAD[0], rel=0.02)

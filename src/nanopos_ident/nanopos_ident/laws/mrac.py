@@ -31,7 +31,11 @@ the parameters the control law is using (error); a failed map (singular (E.6), n
 θ̄_c, ill-posed algebraic loop) keeps the last good θ̄_c (error). A non-finite measurement holds
 the last command and leaves every state untouched (error). A command beyond `command_limit_v`
 (a diverging loop) holds the last command and restarts the law and the adaptive law from theta0
-(error). `status` says which, and why.
+(error). The adaptive law is also restarted from the parameters in use (error) when its
+θ-dynamics get too stiff for its integrator (λ_max(ΓR)·T_s near RK4's bound 2.785 — with the
+§6.4.2 tuning this happens for a 6 µm, 50 Hz triangle after ~1.6 s, as R accumulates) or when
+θ_p moves faster than `max_estimate_rate` (off by default: the start-up transient of a₁ is legitimately
+fast). `status` says which, and why.
 """
 from __future__ import annotations
 
@@ -58,6 +62,12 @@ from nanopos_plant.models.samples import ReferenceSample, StageSample
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 STATUS_LEVELS = ("ok", "warn", "error")
+# The integral adaptive law integrates θ̇ = −Γ(Rθ + Q) with classical RK4, stable on the negative
+# real axis for λ·T_s < 2.785; R grows with the excitation, so λ_max(ΓR) can cross it (§6.4.2:
+# "depending on the selected numerical integration scheme and step size, the adaptive law can
+# become unstable"). The MRAC acts at 90 % of the bound.
+RK4_STABILITY_LIMIT = 2.785
+STABILITY_MARGIN = 0.9
 
 
 @dataclass(frozen=True)
@@ -91,6 +101,7 @@ class MracParams:
     controller_update_samples: int = 40  # θ_p → θ̄_c every N samples (0: only on update_controller())
     length_unit: float = MICROMETRE  # length unit of the thesis tuning Γ, α_0 (µm)
     command_limit_v: float = 1e3  # |u| beyond this means the loop diverged (amplifier limit is 110 V)
+    max_estimate_rate: float = math.inf  # 1/s: a faster relative change of θ_p counts as divergence (off)
 
     def validated(self) -> MracParams:
         """Self, or ValueError naming the field, the value and the equation."""
@@ -113,6 +124,8 @@ class MracParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0 {rule}, got {value!r}")
+        if not (self.max_estimate_rate > 0):  # inf switches the rate guard off
+            raise ValueError(f"max_estimate_rate must be > 0 1/s (inf: off) (D.5), got {self.max_estimate_rate!r}")
         if len(self.adaptive_gain_thesis) != 3 or not all(
             math.isfinite(g) and g > 0 for g in self.adaptive_gain_thesis
         ):
@@ -289,7 +302,14 @@ class ModelReferenceAdaptiveControl:
 
     @property
     def status(self) -> MracStatus:
-        return self._status
+        """Level and reason of the latest frame (worse flags show at once); counters are live."""
+        return replace(
+            self._status,
+            updates=self._updates,
+            rejected_updates=self._rejected_updates,
+            projected_samples=self._total_counts[0],
+            rejected_samples=self._total_counts[1],
+        )
 
     def reset(self) -> None:
         """Zero the filter bank, the integrator and the regressor; restart the adaptive law at theta0."""
@@ -306,6 +326,9 @@ class ModelReferenceAdaptiveControl:
             self._gains = gains
         self._status = MracStatus()
         self._updates = self._rejected_updates = 0
+        self._k_mapped = 0
+        self._last_counts = (0, 0)  # adaptive law's (projected, rejected) counts at the last check
+        self._total_counts = (0, 0)  # the same, accumulated over restarts of the adaptive law
         self._pending: list[tuple[str, str]] = []
 
     def with_params(self, new: MracParams) -> ModelReferenceAdaptiveControl:
@@ -376,7 +399,7 @@ class ModelReferenceAdaptiveControl:
         self._k += 1
         n_update = self._params.controller_update_samples
         if n_update and self._k % n_update == 0:
-            self.update_controller()
+            self._update_law()
         return u
 
     def _recover(self, u: float) -> None:
@@ -415,30 +438,63 @@ class ModelReferenceAdaptiveControl:
         return self._trace
 
     def update_controller(self) -> MracStatus:
-        """Map the current θ_p to θ̄_c (E.5)–(E.6) and publish the status of the frame since the last call."""
+        """Map the current θ_p to θ̄_c (E.5)–(E.6) and publish the status of the frame since the last call.
+
+        Called at frame boundaries (the loop, the node); the automatic maps every
+        `controller_update_samples` samples inside `step` collect their flags into the same frame status.
+        """
+        projected, rejected = self._update_law()
+        self._status = self._compose(projected, rejected)
+        return self.status
+
+    def _update_law(self) -> tuple[int, int]:
+        """The checks and the map θ_p → θ̄_c; returns the adaptive law's (projected, rejected) counts."""
         p = self._params
         est = self._estimator
         self._flush()
         if p.adaptive:
+            cur = est.status
+            last = self._last_counts
+            rejected_now = cur.rejected_samples > last[1]
+            projected_now = cur.projected_samples > last[0]
+            self._total_counts = (self._total_counts[0] + max(0, cur.projected_samples - last[0]),
+                                  self._total_counts[1] + max(0, cur.rejected_samples - last[1]))
+            self._last_counts = (cur.projected_samples, cur.rejected_samples)
             info = est.information
             weight = np.sqrt(np.asarray(est.params.normalization, dtype=float))
             normalised_trace = float(np.trace(weight[:, None] * info * weight[None, :]))
             # φφᵀ/m² has normalised trace < 1 by (D.6), so R's stays below 1/κ_f: far above ⇒ blow-up
+            stiffness = self._stiffness(info)
+            change = self._relative_rate(est.theta)
             if not math.isfinite(normalised_trace) or normalised_trace > 10.0 / p.forgetting_factor:
                 est.reset(theta0=self._gains.theta_p)
+                self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
+                self._rejected_updates += 1
                 self._flag("error", f"adaptive law blew up (normalised trace of R = {normalised_trace:.3g}): "
                                     "restarted from the parameters in use")
+            elif stiffness > STABILITY_MARGIN * RK4_STABILITY_LIMIT:
+                # θ̇ = −Γ(Rθ + Q) is stiff: λ_max(ΓR)·T_s beyond the integrator's stability bound
+                est.reset(theta0=self._gains.theta_p)
+                self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
+                self._rejected_updates += 1
+                self._flag("error", f"adaptive law at its numerical stability limit (λ_max(ΓR)·T_s = "
+                                    f"{stiffness:.3g} > {STABILITY_MARGIN * RK4_STABILITY_LIMIT:.3g}, §6.4.2): "
+                                    "restarted from the parameters in use; reduce Γ or raise α_0")
+            elif change > p.max_estimate_rate:
+                est.reset(theta0=self._gains.theta_p)
+                self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
+                self._rejected_updates += 1
+                self._flag("error", f"estimates diverging ({change:.3g}/s relative change > "
+                                    f"max_estimate_rate {p.max_estimate_rate:g}/s): adaptive law restarted from "
+                                    "the parameters in use, control law keeps its last good parameters")
             else:
-                est_status = est.status
-                rejected_now = est_status.rejected_samples > self._status.rejected_samples
-                projected_now = est_status.projected_samples > self._status.projected_samples
                 if rejected_now:
                     self._rejected_updates += 1
-                    self._flag("error", f"adaptive law numerically unstable ({est_status.reason}); "
+                    self._flag("error", f"adaptive law numerically unstable ({cur.reason}); "
                                         "control law keeps its last good parameters")
                 elif projected_now:
                     self._rejected_updates += 1
-                    self._flag("warn", f"estimate projected to its bounds ({est_status.reason}); "
+                    self._flag("warn", f"estimate projected to its bounds ({cur.reason}); "
                                        "control law keeps its last good parameters")
                 else:
                     gains = self._map(est.theta)
@@ -448,12 +504,23 @@ class ModelReferenceAdaptiveControl:
                     else:
                         self._gains = gains
                         self._updates += 1
-            est_status = est.status
-            projected, rejected = est_status.projected_samples, est_status.rejected_samples
-        else:
-            projected = rejected = 0
-        self._status = self._compose(projected, rejected)
-        return self._status
+                        self._k_mapped = self._k
+            return self._total_counts
+        return 0, 0
+
+    def _stiffness(self, info: FloatArray) -> float:
+        """λ_max(Γ R)·T_s of the adaptive law's θ-dynamics (D.5); inf when R is not finite."""
+        if not np.all(np.isfinite(info)):
+            return math.inf
+        lam = np.linalg.eigvals(self._estimator.gain @ info)
+        return float(np.max(np.abs(lam))) / self.sample_rate_hz
+
+    def _relative_rate(self, theta: FloatArray) -> float:
+        """max_i |θ_i − θ_i,in use| / |θ_i,in use| per second since the last accepted map."""
+        dt = max(self._k - self._k_mapped, 1) / self.sample_rate_hz
+        ref = self._gains.theta_p
+        scale = np.maximum(np.abs(ref), 1e-300)
+        return float(np.max(np.abs(theta - ref) / scale)) / dt
 
     # -- status bookkeeping -----------------------------------------------------------------------
     def _flag(self, level: str, reason: str) -> None:
