@@ -1,0 +1,87 @@
+"""`nanopos experiment run|list|check FILE` and `nanopos demo` (the main job)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from typing import Any
+
+from nanopos_tools.cli.ros import CliError
+
+
+def add_parsers(subparsers: Any) -> None:
+    parser = subparsers.add_parser("experiment", help="run a shipped or your own experiment file")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    p = verbs.add_parser("run", help="run every scheme of an experiment, record, analyse, report")
+    p.add_argument("file", help="experiment YAML, or the name of a shipped one (see `nanopos experiment list`)")
+    p.add_argument("--quick", action="store_true", help="use the file's quick: overrides (CI size)")
+    p.add_argument("--mode", choices=["composed", "distributed"], help="override the file's mode")
+    p.add_argument("--run", action="append", default=[], metavar="NAME", help="only these runs")
+    p.add_argument("--bags", default="bags", help="where the run folder goes (default bags/)")
+    p.add_argument("--json", action="store_true", help="the result as one JSON document on stdout")
+    p = verbs.add_parser("list", help="the shipped experiments")
+    p.add_argument("--json", action="store_true")
+    p = verbs.add_parser("check", help="validate an experiment file without running it")
+    p.add_argument("file")
+    p.add_argument("--quick", action="store_true")
+    parser.set_defaults(func=run)
+
+    demo = subparsers.add_parser("demo", help="the main job: DI control of the Table 3.1 stage on an 80 Hz triangle")
+    demo.add_argument("--json", action="store_true")
+    demo.set_defaults(func=run_demo)
+
+
+def _load(name: str, quick: bool) -> Any:
+    from nanopos_tools.experiment import ExperimentError, load_experiment, resolve_experiment
+
+    try:
+        return load_experiment(resolve_experiment(name), quick=quick)
+    except ExperimentError as error:
+        raise CliError(str(error)) from error
+
+
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def execute(experiment: Any, bags: str, as_json: bool) -> int:
+    from nanopos_tools.experiment import run_experiment, summary_table
+
+    result = run_experiment(experiment, bags_dir=bags, progress=_say)
+    if as_json:
+        print(json.dumps(result.as_json(), default=str))
+    else:
+        print(summary_table(result))
+        print(f"bags:   {result.folder}")
+        print(f"report: {result.report if result.report else '(none: see the errors above)'}")
+    return 0 if all(not r.error for r in result.runs) else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    from nanopos_tools.experiment import shipped_experiments
+
+    if args.verb == "list":
+        shipped = shipped_experiments()
+        if args.json:
+            print(json.dumps({name: str(path) for name, path in shipped.items()}))
+        else:
+            for name, path in shipped.items():
+                print(f"{name:<32} {path}")
+        return 0
+    experiment = _load(args.file, args.quick)
+    if args.verb == "check":
+        print(f"{experiment.name}: {len(experiment.runs)} run(s), {experiment.duration_s} s each, {experiment.mode}")
+        return 0
+    if args.mode:
+        experiment = dataclasses.replace(experiment, mode=args.mode)
+    if args.run:
+        unknown = set(args.run) - {r.name for r in experiment.runs}
+        if unknown:
+            raise CliError(f"no run(s) {', '.join(sorted(unknown))} in {experiment.name}")
+        experiment = dataclasses.replace(experiment, runs=[r for r in experiment.runs if r.name in args.run])
+    return execute(experiment, args.bags, args.json)
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    return execute(_load("demo", False), "bags", args.json)

@@ -1,0 +1,417 @@
+"""Experiments: a YAML file names the stage, signal chain, reference, scheme(s), duration, events
+and recording; `run_experiment` runs each scheme as a real ROS 2 loop (the `loop` container of
+nanopos_bringup, composed by default or distributed), records it with the recorder node, analyses
+the bag and writes a report.
+
+```yaml
+name: demo_di_triangle                 # bags/<name>-<timestamp>/
+description: DI control of the Table 3.1 stage, 80 Hz 1 µm triangle (§3.5)
+duration_s: 0.25                       # simulated time per run
+mode: composed                         # composed | distributed
+axis: x                                # topic namespace /<axis>/...
+stage: {preset: table_3_1, seed: 1}    # stage node parameters (any of `nanopos param list /stage`)
+trajectory: {trajectory: modified_triangle, frequency_hz: 80.0, amplitude_m: 1.0e-6}
+runs:                                  # one recorded run per entry
+  - name: di
+    nodes: [di_controller]             # feed-forward / feedback nodes of this run
+    parameters: {di_controller: {integral_gain: 6.68e10, filter_cutoff_hz: 2150.0}}
+    stage: {...}                       # optional per-run stage/trajectory overrides
+events:                                # stage events at simulated times (every run)
+  - {at_s: 0.1, event: payload_off}
+record: {topics: all}                  # all, or a list of topics
+analysis: {skip_s: 0.05}               # settle time left out of the metrics
+```
+
+`quick:` (optional) holds overrides used with `--quick` (e.g. a shorter duration) so CI runs the
+same file at a smaller size.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+MODES = ("composed", "distributed")
+_TOP = {"name", "description", "duration_s", "mode", "axis", "stage", "trajectory", "runs", "events", "record",
+        "analysis", "quick", "frame_size", "expect", "reproduces"}
+_RUN = {"name", "nodes", "parameters", "stage", "trajectory", "description", "expect"}
+EVENTS = ("payload_on", "payload_off", "fault_sensor_stuck", "fault_sensor_nan", "fault_clear", "saturate")
+
+
+class ExperimentError(ValueError):
+    """An experiment file that cannot run as written (the message names the field)."""
+
+
+@dataclass
+class RunSpec:
+    name: str
+    nodes: list[str]
+    parameters: dict[str, dict[str, Any]]
+    stage: dict[str, Any]
+    trajectory: dict[str, Any]
+    description: str = ""
+
+
+@dataclass
+class Experiment:
+    name: str
+    description: str
+    duration_s: float
+    mode: str
+    axis: str
+    runs: list[RunSpec]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    record_topics: list[str] | None = None  # None: all of the run's topics
+    skip_s: float = 0.0
+    frame_size: int = 100
+    path: Path | None = None
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _float(value: Any, where: str, minimum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ExperimentError(f"{where}: expected a number, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ExperimentError(f"{where}: must be ≥ {minimum}, got {value}")
+    return float(value)
+
+
+def _params(value: Any, where: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ExperimentError(f"{where}: expected a mapping of parameter: value")
+    # Floats stay floats on the wire: an int in a float parameter is rejected by rclpy, so keep
+    # what the user wrote but turn 1e-6-style strings YAML left as text into numbers.
+    out = {}
+    for key, item in value.items():
+        if isinstance(item, str):
+            try:
+                item = float(item) if any(c in item for c in ".eE") and item[0] in "+-.0123456789" else item
+            except ValueError:
+                pass
+        out[str(key)] = item
+    return out
+
+
+def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -> Experiment:
+    """Validate an experiment mapping (from YAML); ExperimentError names the bad field."""
+    if not isinstance(data, dict):
+        raise ExperimentError("an experiment file is a mapping (name, duration_s, stage, trajectory, runs, ...)")
+    unknown = set(data) - _TOP
+    if unknown:
+        raise ExperimentError(f"unknown field(s) {', '.join(sorted(unknown))}; known: {', '.join(sorted(_TOP))}")
+    if quick and data.get("quick"):
+        data = _merge({k: v for k, v in data.items() if k != "quick"}, data["quick"])
+    name = data.get("name") or (path.stem if path else None)
+    if not name or not str(name).replace("_", "").replace("-", "").isalnum():
+        raise ExperimentError(f"name: expected letters, digits, '-' or '_', got {name!r}")
+    mode = data.get("mode", "composed")
+    if mode not in MODES:
+        raise ExperimentError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    duration = _float(data.get("duration_s"), "duration_s", 1e-6) if "duration_s" in data else None
+    if duration is None:
+        raise ExperimentError("duration_s: missing (simulated seconds per run)")
+    stage = _params(data.get("stage"), "stage")
+    trajectory = _params(data.get("trajectory"), "trajectory")
+    runs_data = data.get("runs")
+    if not isinstance(runs_data, list) or not runs_data:
+        raise ExperimentError("runs: expected a non-empty list of runs (each with name and nodes)")
+    runs = []
+    for index, run in enumerate(runs_data):
+        where = f"runs[{index}]"
+        if not isinstance(run, dict):
+            raise ExperimentError(f"{where}: expected a mapping with name and nodes")
+        bad = set(run) - _RUN
+        if bad:
+            raise ExperimentError(f"{where}: unknown field(s) {', '.join(sorted(bad))}")
+        run_name = run.get("name")
+        if not run_name or not str(run_name).replace("_", "").replace("-", "").isalnum():
+            raise ExperimentError(f"{where}.name: expected letters, digits, '-' or '_', got {run_name!r}")
+        nodes = run.get("nodes", [])
+        if not isinstance(nodes, list) or not all(isinstance(n, str) for n in nodes):
+            raise ExperimentError(f"{where}.nodes: expected a list of node names, e.g. [di_controller]")
+        parameters = run.get("parameters") or {}
+        if not isinstance(parameters, dict):
+            raise ExperimentError(f"{where}.parameters: expected node: {{parameter: value}}")
+        for node_name in parameters:
+            if node_name not in nodes and node_name not in ("stage", "trajectory"):
+                raise ExperimentError(f"{where}.parameters.{node_name}: not a node of this run ({', '.join(nodes)})")
+        runs.append(RunSpec(
+            name=str(run_name), nodes=list(nodes),
+            parameters={str(k): _params(v, f"{where}.parameters.{k}") for k, v in parameters.items()},
+            stage=_merge(stage, _params(run.get("stage"), f"{where}.stage")),
+            trajectory=_merge(trajectory, _params(run.get("trajectory"), f"{where}.trajectory")),
+            description=str(run.get("description", ""))))
+    if len({r.name for r in runs}) != len(runs):
+        raise ExperimentError("runs: names must be unique")
+    events = []
+    for index, event in enumerate(data.get("events") or []):
+        where = f"events[{index}]"
+        if not isinstance(event, dict) or "at_s" not in event or "event" not in event:
+            raise ExperimentError(f"{where}: expected {{at_s: SECONDS, event: NAME}}")
+        if event["event"] not in EVENTS:
+            raise ExperimentError(f"{where}.event: unknown {event['event']!r}; one of {', '.join(EVENTS)}")
+        at = _float(event["at_s"], f"{where}.at_s", 0.0)
+        if at >= duration:
+            raise ExperimentError(f"{where}.at_s: {at} s is not before the end of the run ({duration} s)")
+        events.append({"at_s": at, "event": event["event"], "value": float(event.get("value", 0.0))})
+    record = data.get("record") or {"topics": "all"}
+    topics = record.get("topics", "all") if isinstance(record, dict) else None
+    if topics != "all" and not (isinstance(topics, list) and all(isinstance(t, str) for t in topics)):
+        raise ExperimentError("record.topics: 'all' or a list of topic names")
+    analysis = data.get("analysis") or {}
+    skip = _float(analysis.get("skip_s", 0.0), "analysis.skip_s", 0.0)
+    if skip >= duration:
+        raise ExperimentError(f"analysis.skip_s: {skip} s leaves nothing of a {duration} s run to analyse")
+    frame_size = data.get("frame_size", 100)
+    if isinstance(frame_size, bool) or not isinstance(frame_size, int) or frame_size < 1:
+        raise ExperimentError(f"frame_size: expected a positive whole number, got {frame_size!r}")
+    return Experiment(name=str(name), description=str(data.get("description", "")), duration_s=duration,
+                      mode=mode, axis=str(data.get("axis", "x")), runs=runs, events=events,
+                      record_topics=None if topics == "all" else list(topics), skip_s=skip,
+                      frame_size=frame_size, path=path)
+
+
+def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as error:
+        raise ExperimentError(f"cannot read experiment {path}: {error.strerror}") from None
+    except yaml.YAMLError as error:
+        raise ExperimentError(f"{path}: not valid YAML: {error}") from None
+    try:
+        return parse_experiment(data, path, quick)
+    except ExperimentError as error:
+        raise ExperimentError(f"{path}: {error}") from None
+
+
+def shipped_experiments() -> dict[str, Path]:
+    """The experiments shipped in nanopos_bringup (share/…/experiments, or the source tree)."""
+    folders = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        folders.append(Path(get_package_share_directory("nanopos_bringup")) / "experiments")
+    except Exception:  # noqa: BLE001 - not built: fall back to the source tree
+        pass
+    folders.append(Path(__file__).resolve().parents[2] / "nanopos_bringup" / "experiments")
+    found: dict[str, Path] = {}
+    for folder in folders:
+        if folder.is_dir():
+            for file in sorted(folder.glob("*.yaml")):
+                found.setdefault(file.stem, file.resolve())
+    return found
+
+
+def resolve_experiment(name_or_path: str) -> Path:
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = shipped_experiments()
+    if name_or_path in shipped:
+        return shipped[name_or_path]
+    raise ExperimentError(f"no experiment file {name_or_path!r} (shipped: {', '.join(shipped) or 'none'})")
+
+
+# -- running ------------------------------------------------------------------------------------
+
+def _full_name(axis: str, node: str) -> str:
+    return f"/**/{node}"
+
+
+def run_parameters(experiment: Experiment, run: RunSpec, recording: bool) -> dict[str, Any]:
+    """The ROS 2 parameter file of one run: every node of the loop, keyed by node name."""
+    fs_stage = dict(run.stage)
+    fs_stage.setdefault("axis", experiment.axis)
+    fs_stage.setdefault("frame_size", experiment.frame_size)
+    if recording:
+        fs_stage.setdefault("wait_for_subscriptions", 1)
+    if experiment.events:
+        fs_stage["scheduled_events"] = [f"{e['at_s']!r}:{e['event']}:{e['value']!r}" for e in experiment.events]
+    if experiment.mode == "distributed":
+        fs_stage.setdefault("duration_s", experiment.duration_s)
+    trajectory = dict(run.trajectory)
+    trajectory.setdefault("axis", experiment.axis)
+    trajectory.setdefault("frame_size", experiment.frame_size)
+    document: dict[str, Any] = {
+        _full_name(experiment.axis, "stage"): {"ros__parameters": fs_stage},
+        _full_name(experiment.axis, "trajectory"): {"ros__parameters": trajectory},
+        _full_name(experiment.axis, "loop"): {"ros__parameters": {
+            "nodes": ["stage", "trajectory", *run.nodes], "duration_s": experiment.duration_s,
+            "mode": experiment.mode}},
+    }
+    for node in run.nodes:
+        params = dict(run.parameters.get(node, {}))
+        params.setdefault("axis", experiment.axis)
+        document[_full_name(experiment.axis, node)] = {"ros__parameters": params}
+    return document
+
+
+def _topics(experiment: Experiment) -> list[str]:
+    if experiment.record_topics is not None:
+        return experiment.record_topics
+    a = "/" + experiment.axis
+    return [f"{a}/reference", f"{a}/measurement", f"{a}/actuation", f"{a}/loop_statistics", f"{a}/stage_events",
+            f"{a}/estimates", f"{a}/hysteresis", "/clock", "/diagnostics"]
+
+
+def _stop(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if process.poll() is not None:
+            break
+        try:
+            os.killpg(process.pid, signum)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+    return process.returncode if process.returncode is not None else -1
+
+
+@dataclass
+class RunResult:
+    name: str
+    bag: Path
+    exit_code: int
+    wall_s: float
+    metrics: dict[str, Any] = field(default_factory=dict)
+    error: str = ""
+
+
+@dataclass
+class ExperimentResult:
+    experiment: Experiment
+    folder: Path
+    runs: list[RunResult]
+    report: Path | None = None
+
+    def as_json(self) -> dict[str, Any]:
+        return {"experiment": self.experiment.name, "folder": str(self.folder), "mode": self.experiment.mode,
+                "duration_s": self.experiment.duration_s,
+                "report": str(self.report) if self.report else None,
+                "runs": [{"name": r.name, "bag": str(r.bag), "exit_code": r.exit_code, "wall_s": r.wall_s,
+                          "error": r.error or None, "metrics": r.metrics} for r in self.runs]}
+
+
+def _nanopos() -> list[str]:
+    return [sys.executable, "-m", "nanopos_tools.cli.main"]
+
+
+def run_experiment(experiment: Experiment, bags_dir: str | Path = "bags",
+                   progress: Callable[[str], None] | None = None, record: bool = True,
+                   analyse: bool = True) -> ExperimentResult:
+    """Run every run of `experiment` as a ROS 2 loop, recorded and analysed; see the module doc."""
+    say = progress or (lambda line: None)
+    folder = Path(bags_dir) / f"{experiment.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    folder.mkdir(parents=True, exist_ok=False)
+    (folder / "experiment.yaml").write_text(
+        experiment.path.read_text(encoding="utf-8") if experiment.path else "", encoding="utf-8")
+    results = []
+    for index, run in enumerate(experiment.runs, 1):
+        label = f"[{index}/{len(experiment.runs)}] {run.name}"
+        params_file = folder / f"{run.name}.params.yaml"
+        params_file.write_text(yaml.safe_dump(run_parameters(experiment, run, record), sort_keys=False))
+        bag = folder / run.name
+        log = open(folder / f"{run.name}.log", "w", encoding="utf-8")  # noqa: SIM115 - closed below
+        recorder = None
+        start = time.monotonic()
+        try:
+            if record:
+                recorder = subprocess.Popen(
+                    [*_nanopos(), "bag", "record", "-o", str(bag), *_topics(experiment)],
+                    stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            say(f"{label}: {experiment.mode} loop of {', '.join(['stage', 'trajectory', *run.nodes])}, "
+                f"{experiment.duration_s} s simulated")
+            loop = subprocess.Popen(
+                [*_nanopos(), "run", "nanopos_bringup", "loop", "--ros-args", "--params-file", str(params_file)],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                start_new_session=True)
+            assert loop.stdout is not None
+            for line in loop.stdout:
+                log.write(line)
+                if "progress" in line or "error" in line.lower() or "rejected" in line:
+                    say(f"{label}: {line.strip()}")
+            code = loop.wait()
+        except KeyboardInterrupt:
+            code = 130
+            _stop(loop)
+        finally:
+            if recorder is not None:
+                time.sleep(0.5)  # the last frames are in flight to the recorder
+                _stop(recorder)
+            log.close()
+        result = RunResult(run.name, bag, code, time.monotonic() - start)
+        if code != 0:
+            tail = (folder / f"{run.name}.log").read_text(errors="replace").strip().splitlines()[-5:]
+            result.error = f"loop exited with {code}: " + " | ".join(tail)
+            say(f"{label}: FAILED ({result.error})")
+        elif record and analyse:
+            say(f"{label}: analysing {bag}")
+            try:
+                result.metrics = _analyse(bag, experiment.skip_s)
+            except Exception as error:  # noqa: BLE001 - a failed analysis is reported with the run
+                result.error = f"analysis failed: {type(error).__name__}: {error}"
+        results.append(result)
+        if code == 130:
+            break
+    outcome = ExperimentResult(experiment, folder, results)
+    if record and analyse and any(r.metrics for r in results):
+        outcome.report = _report([r.bag for r in results if r.metrics], folder, experiment.skip_s)
+    (folder / "summary.json").write_text(json.dumps(outcome.as_json(), indent=2, default=str))
+    return outcome
+
+
+def _analyse(bag: Path, skip_s: float) -> dict[str, Any]:
+    from nanopos_tools.analysis import analyze_bag
+
+    return dict(analyze_bag(bag, skip_s=skip_s).metrics)
+
+
+def _report(bags: list[Path], folder: Path, skip_s: float) -> Path:
+    from nanopos_tools.analysis import write_report
+
+    return Path(write_report(bags, folder / "report", skip_s=skip_s))
+
+
+SUMMARY_COLUMNS = [("rmse_m", "RMSE", 1e9, "nm"), ("max_error_m", "ME", 1e9, "nm"),
+                   ("rmse_relative", "RMSE", 100.0, "%"), ("max_error_relative", "ME", 100.0, "%")]
+
+
+def summary_table(result: ExperimentResult) -> str:
+    """The table printed at the end of `nanopos experiment run`."""
+    header = ["run", *[f"{label} [{unit}]" for _, label, _, unit in SUMMARY_COLUMNS], "wall [s]", "status"]
+    lines = []
+    for run in result.runs:
+        cells = [run.name]
+        for key, _, scale, _ in SUMMARY_COLUMNS:
+            value = run.metrics.get(key)
+            cells.append("—" if value is None else f"{value * scale:.3g}")
+        cells += [f"{run.wall_s:.1f}", "ok" if not run.error else run.error[:60]]
+        lines.append(cells)
+    widths = [max(len(str(c)) for c in column) for column in zip(header, *lines, strict=False)]
+    text = ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=False)).rstrip() for row in [header, *lines]]
+    text.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(text)
