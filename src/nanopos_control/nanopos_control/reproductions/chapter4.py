@@ -252,7 +252,7 @@ QUICK_ROWS = (10, 13)  # 200 Hz 13.5 µm k_T 0.45 and 400 Hz: short periods, fas
 NOMINAL_TABLE_4_5 = replace(NOMINAL_SECTION_4_4_1, integral_gain=525.0 / UM)  # §4.5.2: k_i reduced to 525
 
 
-def _stage(range_um: float, seed: int) -> SimulatedStage:
+def chapter4_stage(range_um: float, seed: int = 0) -> SimulatedStage:
     """The Table 4.1 stage with the sensor scaling of §4.5.1 for the range."""
     cfg = get_preset(PRESET).config
     gain = (6.5 if range_um < 20.0 else 3.25) / 5.0 / UM  # V/m
@@ -299,7 +299,7 @@ def simulate_row(row: Table45Row, periods: int, seed: int = 4, window_periods: i
     """Run one Table 4.5 experiment for `periods` periods; norms over the last `window_periods`."""
     law, pi = _law(row)
     traj = reference(row.frequency_hz, row.range_um * UM)
-    loop = ClosedLoop(_stage(row.range_um, seed), traj, feedback=[law])
+    loop = ClosedLoop(chapter4_stage(row.range_um, seed), traj, feedback=[law])
     n_period = int(round(FS / row.frequency_hz))
     rec = loop.run(n_period * periods)
     err = measured_error(rec, pi)
