@@ -57,7 +57,7 @@ class HysteresisCompensationParams:
     initial_covariance: float = 1e-4  # P(0) = p_0 I for the scaled θ (D.3)
     covariance_limit: float = 3e-4  # R_0 on trace P (D.1)
     gain_forgetting_rate: float = 1.0  # κ_f of the K̂ estimator, 1/s
-    gain_initial_covariance: float = 1.0  # P_K(0), relative (µm-based units)
+    gain_initial_covariance: float = 1e-5  # P_K(0), relative (µm-based units); small: start-up transients
     integral_gain: float = 0.0  # k_i, V m⁻¹ s⁻¹ (2.37); 0 = pure feed-forward
     measurement_channel: str = "displacement"  # w as measured (StageSample field)
     voltage_derivative: str = "difference"  # u̇ in φ: "analytic" from ṙ (§2.5) or "difference" of u_a
