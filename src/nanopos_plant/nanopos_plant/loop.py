@@ -8,6 +8,10 @@ boundary the scheduled parameter changes run. With no feedback laws the loop is 
 (feed-forward only).
 
 `run_frame()` returns a LoopFrame of numpy arrays; `run(n_samples)` concatenates frames.
+
+When every element has a compiled form (SimulatedStage with Coleman–Hodgdon hysteresis, linear
+laws), `run_frame` steps the frame in one numba function (`nanopos_plant.fast_loop`) with the
+same numbers; otherwise, or with `compiled=False`, it runs the Python per-sample loop below.
 """
 from __future__ import annotations
 
@@ -85,6 +89,10 @@ class ClosedLoop:
     -> u_a in V); a law's optional `stage_requirements()` (e.g. {"filter_cutoff_hz": 2150}) is
     applied to the stage here, once. Parameter changes go through `schedule(fn)`: fn runs at the
     next frame boundary, so a frame never mixes parameter sets.
+
+    `compiled` (attribute, may be changed between frames): use the fused compiled frame when
+    `compiled_unsupported_reason()` is None; False forces the Python per-sample path (debugging,
+    and the test that both paths agree). `last_frame_compiled` tells which path ran last.
     """
 
     def __init__(
@@ -95,6 +103,7 @@ class ClosedLoop:
         feedback: Sequence[Any] = (),
         computational_delay: int = 0,
         frame_size: int = 100,
+        compiled: bool = True,
     ) -> None:
         if computational_delay not in (0, 1):
             raise ValueError(f"computational_delay must be 0 or 1 sample, got {computational_delay!r}")
@@ -119,6 +128,9 @@ class ClosedLoop:
         self.frame_size = frame_size
         self._pending: list[Callable[[], None]] = []
         self._u_prev = 0.0
+        self.compiled = bool(compiled)
+        self.last_frame_compiled = False
+        self._fused: Any = None
         self._apply_requirements()
 
     def _apply_requirements(self) -> None:
@@ -152,6 +164,14 @@ class ClosedLoop:
             law.reset()
         self._u_prev = 0.0
 
+    def compiled_unsupported_reason(self) -> str | None:
+        """None when the fused compiled frame can run this loop as it is now, else the reason."""
+        try:
+            from nanopos_plant import fast_loop
+        except ImportError as err:  # numba missing: the Python path still works
+            return f"the compiled loop is unavailable: {err}"
+        return fast_loop.unsupported_reason(self)
+
     def run_frame(self, n: int | None = None) -> LoopFrame:
         """Step `n` (default frame_size) samples and return them."""
         pending, self._pending = self._pending, []
@@ -160,6 +180,23 @@ class ClosedLoop:
         n = self.frame_size if n is None else int(n)
         if n < 1:
             raise ValueError(f"a frame needs n >= 1 samples, got {n}")
+        if self.compiled:
+            if self._fused is None:
+                try:
+                    from nanopos_plant.fast_loop import FusedRunner
+                except ImportError:  # numba missing: stay on the Python path
+                    self._fused = False
+                else:
+                    self._fused = FusedRunner()
+            if self._fused:
+                frame: LoopFrame | None = self._fused.run_frame(self, n)  # None: no compiled form
+                if frame is not None:
+                    self.last_frame_compiled = True
+                    return frame
+        self.last_frame_compiled = False
+        return self._run_frame_python(n)
+
+    def _run_frame_python(self, n: int) -> LoopFrame:
         stage = self.stage
         k0 = stage.k
         before = stage.counters()

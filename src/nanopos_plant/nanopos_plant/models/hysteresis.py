@@ -318,6 +318,20 @@ class ColemanHodgdon:
         self._u = u_a
         return (self._c / self._gain - 1.0) * u_a + self._eta_h / self._gain  # (2.36)
 
+    # -- the compiled form (nanopos_plant.fast_loop steps the same equations) ---------------
+    def kernel_constants(self) -> tuple[float, float, float, float]:
+        """(b/a, a, c, K) as `step` uses them: bound of (2.23)–(2.24), decay a, c of (2.4), gain of (2.36)."""
+        return self._bound, self._decay, self._c, self._gain
+
+    def kernel_state(self) -> tuple[float, float]:
+        """(u, η_h): the previous input voltage (V) and the hysteretic state (m) (2.2)."""
+        return self._u, self._eta_h
+
+    def set_kernel_state(self, u: float, eta_h: float) -> None:
+        """Take (u, η_h) back from a compiled loop that stepped this model."""
+        self._u = float(u)
+        self._eta_h = float(eta_h)
+
     @property
     def u(self) -> float:
         """Current input voltage, V."""

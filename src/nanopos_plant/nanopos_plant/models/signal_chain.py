@@ -309,6 +309,23 @@ class Converter:
             self._i += 1
         return q
 
+    # -- the compiled form (nanopos_plant.fast_loop converts with the same numbers) ----------
+    def kernel_constants(self) -> tuple[float, float, float, float]:
+        """(Δ, lowest code, highest code, +limit) in V, as `convert` clips and rounds (4.23)."""
+        return self._lsb, self._lo, self._hi, self.config.limit_v
+
+    def draw_noise(self, n: int) -> FloatArray:
+        """The ENOB noise (V) that the next `n` calls of `convert` would add, consumed from the stream.
+
+        Same blocks, same order: `convert` after `draw_noise(n)` continues where n converts would.
+        All zeros (and the generator untouched) when the converter has no ENOB noise. The result
+        may be a read-only view of the stream's block: do not write to it.
+        """
+        if self._sigma <= 0.0:
+            return np.zeros(n)
+        self._noise, self._i, out = _take(self._rng, self._noise, self._i, n, self._sigma, self._BLOCK)
+        return out
+
 
 class NoiseStream:
     """White Gaussian samples of a given std, drawn in blocks from a numpy Generator."""
@@ -337,6 +354,36 @@ class NoiseStream:
         v = float(self._buf[self._i])
         self._i += 1
         return v
+
+    def draw(self, n: int) -> FloatArray:
+        """The next `n` samples at once, in the order `next()` would give them (zeros if sigma is 0).
+
+        The result may be a view of the stream's block: do not write to it."""
+        if self.sigma == 0.0:
+            return np.zeros(n)
+        self._buf, self._i, out = _take(self._rng, self._buf, self._i, n, self.sigma, self._BLOCK)
+        return out
+
+
+def _take(
+    rng: np.random.Generator, buf: FloatArray, i: int, n: int, sigma: float, block: int
+) -> tuple[FloatArray, int, FloatArray]:
+    """n values from a block-buffered stream: the rest of `buf` from i, then fresh blocks of `block`
+    samples drawn only when needed (as the per-sample draws do). Returns (buffer, index, values);
+    values may be a view of a block (blocks are replaced, never written, once drawn)."""
+    if i + n <= buf.shape[0]:  # the common case: a view of the current block
+        return buf, i + n, buf[i:i + n]
+    out = np.empty(n)
+    filled = 0
+    while filled < n:
+        if i >= buf.shape[0]:
+            buf = rng.standard_normal(block) * sigma
+            i = 0
+        m = min(n - filled, buf.shape[0] - i)
+        out[filled:filled + m] = buf[i:i + m]
+        filled += m
+        i += m
+    return buf, i, out
 
 
 def white_noise_std(density: float, sample_rate_hz: float) -> float:

@@ -95,6 +95,43 @@ class DiscreteStage:
     outputs: tuple[str, ...] = OUTPUTS
 
 
+@dataclass(frozen=True, slots=True)
+class StageKernelView:
+    """What a compiled loop needs to step this stage exactly as `measure()`/`advance()` do.
+
+    `xu` is the live state vector [x, held inputs] (a compiled loop updates it in place); the
+    matrices are those of the current configuration; converters and noise streams are the stage's
+    own objects (draw their noise with `draw_noise`/`draw`). Hand the results back with
+    `SimulatedStage.kernel_commit`.
+    """
+
+    xu: FloatArray
+    n_states: int
+    ab: FloatArray  # [A_d B_d] (state update on [x, v])
+    ab_clamped: FloatArray
+    cd: FloatArray  # [C D] (OUTPUTS on [x, v])
+    cd_clamped: FloatArray
+    amp_c: FloatArray  # amplifier_unsaturated row, x part
+    amp_d: FloatArray  # amplifier_unsaturated row, v part
+    ua_row: FloatArray  # applied_voltage row of [C D]
+    ua_row_clamped: FloatArray
+    limit_v: float
+    inv_amp_gain: float
+    inv_sensor_gain: float
+    clamped: bool
+    k: int
+    dt: float
+    dac: Converter
+    adc: Converter
+    force_adc: Converter | None
+    sensor_noise: NoiseStream
+    force_noise: NoiseStream
+    nonlinearities: tuple[InputNonlinearity, ...]  # empty when switched off
+    input_disturbance: Disturbance | None
+    output_disturbance: Disturbance | None
+    measured: StageSample | None  # y_k already measured at sample k (measure() would return it)
+
+
 _Y_APPLIED = OUT["applied_voltage"]
 _Y_TRUE = OUT["true_displacement"]
 _Y_CHARGE = OUT["charge"]
@@ -262,6 +299,31 @@ class SimulatedStage:
             self._clamped = False
         xu[:n] = xnext
         self.k += 1
+
+    # -- the compiled form ------------------------------------------------------------------
+    def kernel_view(self) -> StageKernelView:
+        """The live state, matrices and signal-chain objects for a compiled loop (see StageKernelView)."""
+        measured = self._last if (self._last_k == self.k and self._last is not None) else None
+        return StageKernelView(
+            xu=self._xu, n_states=self._n, ab=self._ab, ab_clamped=self._ab_clamped, cd=self._cd,
+            cd_clamped=self._cd_clamped, amp_c=self._amp_c, amp_d=self._amp_d, ua_row=self._ua_row,
+            ua_row_clamped=self._ua_row_clamped, limit_v=self._limit, inv_amp_gain=self._inv_amp_gain,
+            inv_sensor_gain=self._inv_sensor_gain, clamped=self._clamped, k=self.k, dt=self.dt,
+            dac=self._dac, adc=self._adc, force_adc=self._force_adc, sensor_noise=self._sensor_noise,
+            force_noise=self._force_noise,
+            nonlinearities=tuple(self._nonlinearities) if self._nl_enabled else (),
+            input_disturbance=self._input_disturbance, output_disturbance=self._output_disturbance,
+            measured=measured,
+        )
+
+    def kernel_commit(self, n: int, clamped: bool, amplifier_saturations: int, last: StageSample) -> None:
+        """After a compiled loop stepped `n` samples in `kernel_view().xu`: time, clamp flag and counts.
+
+        `last` is y at the frame's last sample (what measure() returned there)."""
+        self.k += int(n)
+        self._clamped = bool(clamped)
+        self._amp_saturations += int(amplifier_saturations)
+        self._last, self._last_k = last, self.k - 1
 
     # -- run-time changes --------------------------------------------------------------------
     def set_payload(self, on: bool) -> None:

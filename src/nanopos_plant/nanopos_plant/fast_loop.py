@@ -1,0 +1,422 @@
+"""Fused compiled frame of the loop executor: the whole sample cycle of ARCHITECTURE.md, for a
+whole frame, in one numba function.
+
+`ClosedLoop.run_frame` uses it automatically when every element has a compiled form:
+
+- the stage is a SimulatedStage (exact ZOH matrices, DAC/ADC quantisation with their ENOB noise,
+  sensor and force noise, amplifier clamping with its clamped matrices) whose input
+  non-linearities, if switched on, are all Coleman–Hodgdon models (2.23)–(2.24), (2.36);
+  input/output disturbances are pure functions of k and are evaluated for the frame beforehand;
+- the trajectory frame comes from `trajectory.frame(k0, n)` as on the Python path;
+- every feed-forward and feedback law is a LinearControlLaw whose `step` is the base's
+  (x_{k+1} = A x_k + B [r, y], u = C x_k + D [r, y] with `discrete_matrices()`).
+
+Anything else (PI² anti-windup, RC delay line, MRAC, Preisach, creep, a hand-written law) makes
+`unsupported_reason` name the element and the loop runs the Python per-sample path. Both paths
+draw the same noise in the same order (`Converter.draw_noise`, `NoiseStream.draw`), so a frame
+equals the Python frame to rounding (the order of a few floating-point sums differs).
+
+The kernel is compiled with numba's `cache=True`: the first call in a fresh environment compiles
+it (a few seconds) and stores it beside this file; later processes load it in well under a second.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from nanopos_plant.models.hysteresis import ColemanHodgdon
+from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, StageSample
+from nanopos_plant.models.signal_chain import OUT
+from nanopos_plant.models.stage import SimulatedStage
+
+if TYPE_CHECKING:
+    from nanopos_plant.loop import ClosedLoop, LoopFrame
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+# rows of the stage output matrix read at every sample, in the kernel's order
+_MEAS_ROWS = [OUT[name] for name in
+              ("adc_displacement", "adc_force", "charge", "shunt_voltage", "applied_voltage", "true_displacement")]
+_CHANNEL_INDEX = {name: i + 1 for i, name in enumerate(MEASUREMENT_CHANNELS)}  # law input 0 is r
+_N_LAW_INPUTS = 1 + len(MEASUREMENT_CHANNELS)
+_ZERO = np.zeros(1)  # noise of an absent force ADC (never read)
+# rows of the kernel's output array (same order as the Python path's record)
+ROWS = ("u_ff", "u", "u_dac", "applied_voltage", "displacement", "true_displacement", "force_voltage",
+        "charge", "shunt_voltage")
+
+
+# ------------------------------------------------------------------------------------------
+# the compiled frame
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _convert(v: float, lsb: float, lo: float, hi: float, limit: float, noise: float) -> tuple[float, int]:
+    """Converter.convert: clip to the codes, round to Δ, add the ENOB noise (4.23); (value, saturated)."""
+    sat = 0
+    if v > hi:
+        if v > limit:
+            sat = 1
+        v = hi
+    elif v < lo:
+        sat = 1
+        v = lo
+    return math.floor(v / lsb + 0.5) * lsb + noise, sat
+
+
+@njit(cache=True)
+def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
+    r: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray, meas: FloatArray, meas_c: FloatArray,
+    amp_row: FloatArray, ua_row: FloatArray, ua_row_c: FloatArray, conv: FloatArray, sc: FloatArray,
+    flags: IntArray, n_dac: FloatArray, n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray,
+    n_f: FloatArray, ext: FloatArray, ch: FloatArray,
+    la: FloatArray, lb: FloatArray, lc: FloatArray, ld: FloatArray, lx: FloatArray, lstart: IntArray,
+    out: FloatArray, counts: IntArray,
+) -> None:
+    """Step the stage and the laws over len(r) samples; state arrays are updated in place.
+
+    ab, ab_c (x_{k+1} = [A_d B_d] [x; v]) and meas, meas_c (the six read rows of [C D]) are given
+    transposed, so every matrix-vector product runs column by column over contiguous memory.
+    sc = [amp limit, 1/g_amp, 1/k_s, u_prev, cached y (6)]; flags = [n_states, clamped, force ADC,
+    delay, cached y, number of feed-forward laws]; conv rows = DAC, ADC, force ADC
+    (Δ, lo, hi, limit); noise: n_dac, n_w, n_f per sample, n_adc, n_fadc per conversion (one
+    fewer with a cached y_k0, whose conversion is done); ext rows = d_u, d_w;
+    ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: block-diagonal (la, lb) and rows
+    (lc, ld) on the inputs [r, MEASUREMENT_CHANNELS], law j owning states lstart[j]:lstart[j+1].
+    counts += [DAC, ADC, force ADC, amplifier] saturations.
+    """
+    n = r.shape[0]
+    ns = flags[0]
+    nv = xu.shape[0]
+    clamped = flags[1] != 0
+    has_fadc = flags[2] != 0
+    delay = flags[3] != 0
+    n_ff = flags[5]
+    limit = sc[0]
+    inv_amp = sc[1]
+    inv_sen = sc[2]
+    u_prev = sc[3]
+    n_laws = lstart.shape[0] - 1
+    n_lx = lx.shape[0]
+    n_ch = ch.shape[0]
+    off = flags[4]  # ADC noise index = i - off
+    xnext = np.empty(ns)
+    lxnext = np.empty(n_lx)
+    w = np.empty(7)
+    y = np.empty(6)
+    for i in range(n):
+        # 1. y_k = stage.measure()
+        if i == 0 and flags[4] != 0:
+            for j in range(6):
+                w[j + 1] = sc[4 + j]
+        else:
+            rows_t = meas_c if clamped else meas
+            for j in range(6):
+                y[j] = 0.0
+            for q in range(nv):  # column-wise, so the six independent sums vectorise
+                xq = xu[q]
+                for j in range(6):
+                    y[j] += rows_t[q, j] * xq
+            v, s = _convert(y[0], conv[1, 0], conv[1, 1], conv[1, 2], conv[1, 3], n_adc[i - off])
+            counts[1] += s
+            w[1] = v * inv_sen  # displacement, m
+            if has_fadc:
+                v, s = _convert(y[1], conv[2, 0], conv[2, 1], conv[2, 2], conv[2, 3], n_fadc[i - off])
+                counts[2] += s
+                w[2] = v
+            else:
+                w[2] = y[1]
+            w[3] = y[2]
+            w[4] = y[3]
+            w[5] = y[4]
+            w[6] = y[5]
+        # 2. r_k;  3.-4. the laws: u_ff = sum of feed-forward, u = u_ff + sum of feedback
+        w[0] = r[i]
+        u_ff = 0.0
+        u = 0.0
+        for j in range(n_laws):
+            if j == n_ff:
+                u = u_ff
+            s0 = lstart[j]
+            s1 = lstart[j + 1]
+            cx = 0.0
+            for q in range(s0, s1):
+                cx += lc[j, q] * lx[q]
+            dw = 0.0
+            for q in range(7):
+                dw += ld[j, q] * w[q]
+            if j < n_ff:
+                u_ff += cx + dw
+            else:
+                u += cx + dw
+            for p in range(s0, s1):
+                ax = 0.0
+                for q in range(s0, s1):
+                    ax += la[p, q] * lx[q]
+                bw = 0.0
+                for q in range(7):
+                    bw += lb[p, q] * w[q]
+                lxnext[p] = ax + bw
+        if n_laws == n_ff:
+            u = u_ff
+        for q in range(n_lx):
+            lx[q] = lxnext[q]
+        if delay:
+            u_dac = u_prev
+            u_prev = u
+        else:
+            u_dac = u
+        # 5.-6. stage.advance(u_dac)
+        v, s = _convert(u_dac * inv_amp, conv[0, 0], conv[0, 1], conv[0, 2], conv[0, 3], n_dac[i])
+        counts[0] += s
+        xu[ns] = v
+        d_u = 0.0
+        if n_ch > 0:
+            row = ua_row_c if clamped else ua_row
+            u_a = 0.0
+            for q in range(nv):
+                u_a += row[q] * xu[q]
+            for c in range(n_ch):
+                bound = ch[c, 0]
+                delta = u_a - ch[c, 4]
+                if delta > 0.0:
+                    ch[c, 5] = -bound + (ch[c, 5] + bound) * math.exp(-ch[c, 1] * delta)  # (2.23)
+                elif delta < 0.0:
+                    ch[c, 5] = bound + (ch[c, 5] - bound) * math.exp(ch[c, 1] * delta)  # (2.24)
+                ch[c, 4] = u_a
+                d_u += (ch[c, 2] / ch[c, 3] - 1.0) * u_a + ch[c, 5] / ch[c, 3]  # (2.36)
+        d_u += ext[0, i]
+        xu[ns + 1] = d_u
+        xu[ns + 2] = n_w[i]
+        xu[ns + 3] = n_f[i]
+        xu[ns + 4] = ext[1, i]
+        for p in range(ns):
+            xnext[p] = 0.0
+        for q in range(nv):
+            xq = xu[q]
+            for p in range(ns):
+                xnext[p] += ab[q, p] * xq
+        a_x = 0.0
+        a_xn = 0.0
+        for q in range(ns):
+            a_x += amp_row[q] * xu[q]
+            a_xn += amp_row[q] * xnext[q]
+        a_v = 0.0
+        for q in range(ns, nv):
+            a_v += amp_row[q] * xu[q]
+        amp_start = a_x + a_v
+        amp_end = a_xn + a_v
+        if abs(amp_end) > limit or abs(amp_start) > limit:
+            xu[ns + 5] = limit if amp_end > 0 else -limit
+            for p in range(ns):
+                xnext[p] = 0.0
+            for q in range(nv):
+                xq = xu[q]
+                for p in range(ns):
+                    xnext[p] += ab_c[q, p] * xq
+            clamped = True
+            counts[3] += 1
+        else:
+            clamped = False
+        for q in range(ns):
+            xu[q] = xnext[q]
+        out[0, i] = u_ff
+        out[1, i] = u
+        out[2, i] = u_dac
+        out[3, i] = w[5]
+        out[4, i] = w[1]
+        out[5, i] = w[6]
+        out[6, i] = w[2]
+        out[7, i] = w[3]
+        out[8, i] = w[4]
+    sc[3] = u_prev
+    flags[1] = 1 if clamped else 0
+
+
+# ------------------------------------------------------------------------------------------
+# which elements have a compiled form
+# ------------------------------------------------------------------------------------------
+def _linear_law_base(law: Any) -> type | None:
+    """The class that defines `discrete_matrices` when `step` is that class's own (not overridden)."""
+    for cls in type(law).__mro__:
+        if "discrete_matrices" in vars(cls):
+            return cls if getattr(type(law), "step", None) is getattr(cls, "step", False) else None
+    return None
+
+
+def law_unsupported_reason(law: Any) -> str | None:
+    """Why `law` has no compiled form (None when it has one: a LinearControlLaw with the base step)."""
+    if _linear_law_base(law) is None:
+        return f"{type(law).__name__} is not a LinearControlLaw stepped by its discrete matrices"
+    if not isinstance(getattr(law, "_state", None), np.ndarray):
+        return f"{type(law).__name__} has no discrete state vector"
+    unknown = [c for c in law.measurement_channels if c not in _CHANNEL_INDEX]
+    if unknown:
+        return f"{type(law).__name__} reads unknown channel(s) {unknown}"
+    return None
+
+
+def unsupported_reason(loop: ClosedLoop) -> str | None:
+    """None if every element of `loop` has a compiled form, else what has none."""
+    stage = loop.stage
+    if type(stage) is not SimulatedStage:
+        return f"stage {type(stage).__name__} is not a SimulatedStage"
+    for nl in stage.kernel_view().nonlinearities:
+        if type(nl) is not ColemanHodgdon:
+            return f"input non-linearity {type(nl).__name__} has no compiled form (only Coleman-Hodgdon)"
+    for law in loop.feedforward + loop.feedback:
+        reason = law_unsupported_reason(law)
+        if reason is not None:
+            return reason
+    return None
+
+
+# ------------------------------------------------------------------------------------------
+# the frame runner
+# ------------------------------------------------------------------------------------------
+@dataclass
+class _LawPlan:
+    """The loop's laws as one block-diagonal system on [r, MEASUREMENT_CHANNELS] (rebuilt on change)."""
+
+    key: tuple[Any, ...]  # the law objects and their matrix arrays (held, so identities stay unique)
+    a: FloatArray
+    b: FloatArray
+    c: FloatArray
+    d: FloatArray
+    start: IntArray
+
+
+def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan:
+    mats = [law.discrete_matrices() for law in laws]
+    key = tuple(laws) + tuple(m for quad in mats for m in quad)
+    if cached is not None and len(cached.key) == len(key) and all(
+        x is y for x, y in zip(cached.key, key, strict=True)
+    ):
+        return cached
+    sizes = [int(m[0].shape[0]) for m in mats]
+    start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    n_x = int(start[-1])
+    a = np.zeros((n_x, n_x))
+    b = np.zeros((n_x, _N_LAW_INPUTS))
+    c = np.zeros((len(laws), n_x))
+    d = np.zeros((len(laws), _N_LAW_INPUTS))
+    for j, (law, (aj, bj, cj, dj)) in enumerate(zip(laws, mats, strict=True)):
+        s0, s1 = int(start[j]), int(start[j + 1])
+        cols = [0] + [_CHANNEL_INDEX[ch] for ch in law.measurement_channels]
+        a[s0:s1, s0:s1] = aj
+        c[j, s0:s1] = cj[0]
+        for col_in, col in enumerate(cols):  # a channel read twice adds its columns
+            b[s0:s1, col] += bj[:, col_in]
+            d[j, col] += dj[0, col_in]
+    return _LawPlan(key, a, b, c, d, start)
+
+
+@dataclass
+class _StagePlan:
+    """Rows of the stage matrices the kernel reads (rebuilt when the stage re-discretises)."""
+
+    key: tuple[Any, ...]
+    meas: FloatArray  # transposed
+    meas_c: FloatArray
+    ab: FloatArray  # transposed
+    ab_c: FloatArray
+    amp_row: FloatArray
+    conv: FloatArray
+
+
+class FusedRunner:
+    """Runs frames of one ClosedLoop through the compiled kernel (keeps the rebuilt-on-change plans)."""
+
+    def __init__(self) -> None:
+        self._laws: _LawPlan | None = None
+        self._stage: _StagePlan | None = None
+
+    def _stage_plan(self, view: Any) -> _StagePlan:
+        key = (view.ab, view.ab_clamped, view.cd, view.cd_clamped, view.amp_c, view.dac, view.adc,
+               view.force_adc)
+        cached = self._stage
+        if cached is not None and all(x is y for x, y in zip(cached.key, key, strict=True)):
+            return cached
+        conv = np.zeros((3, 4))
+        conv[0] = view.dac.kernel_constants()
+        conv[1] = view.adc.kernel_constants()
+        conv[2] = view.force_adc.kernel_constants() if view.force_adc is not None else (1.0, -1.0, 1.0, 1.0)
+        plan = _StagePlan(
+            key, np.ascontiguousarray(view.cd[_MEAS_ROWS].T), np.ascontiguousarray(view.cd_clamped[_MEAS_ROWS].T),
+            np.ascontiguousarray(view.ab.T), np.ascontiguousarray(view.ab_clamped.T),
+            np.concatenate([view.amp_c, view.amp_d]), conv,
+        )
+        self._stage = plan
+        return plan
+
+    def run_frame(self, loop: ClosedLoop, n: int) -> LoopFrame | None:
+        """One frame of `n` samples (the pending changes have already run), or None — with nothing
+        touched — when an element of the loop has no compiled form (`unsupported_reason`)."""
+        from nanopos_plant.loop import LoopFrame
+
+        stage = loop.stage
+        if type(stage) is not SimulatedStage:
+            return None
+        view = stage.kernel_view()
+        if any(type(nl) is not ColemanHodgdon for nl in view.nonlinearities):
+            return None
+        chs: tuple[ColemanHodgdon, ...] = view.nonlinearities  # type: ignore[assignment]
+        laws = loop.feedforward + loop.feedback
+        lp = _law_plan(laws, self._laws) if all(law_unsupported_reason(law) is None for law in laws) else None
+        if lp is None:
+            return None
+        self._laws = lp
+        sp = self._stage_plan(view)
+        k0 = view.k
+        r_arr, v_arr, a_arr = loop.trajectory.frame(k0, n)
+        lx = np.concatenate([law._state for law in laws]) if laws else np.zeros(0)
+        cached = view.measured
+        sc = np.empty(10)
+        sc[0], sc[1], sc[2], sc[3] = view.limit_v, view.inv_amp_gain, view.inv_sensor_gain, loop._u_prev
+        if cached is not None:
+            sc[4:] = (cached.displacement, cached.force_voltage, cached.charge, cached.shunt_voltage,
+                      cached.applied_voltage, cached.true_displacement)
+        flags = np.array([view.n_states, view.clamped, view.force_adc is not None, loop.computational_delay,
+                          cached is not None, len(loop.feedforward)], dtype=np.int64)
+        n_meas = n - 1 if cached is not None else n  # a cached y_k0 was converted already
+        fadc = view.force_adc
+        ext = np.zeros((2, n))
+        if view.input_disturbance is not None:
+            ext[0] = [view.input_disturbance.value(k) for k in range(k0, k0 + n)]
+        if view.output_disturbance is not None:
+            ext[1] = [view.output_disturbance.value(k) for k in range(k0, k0 + n)]
+        ch = np.array([nl.kernel_constants() + nl.kernel_state() for nl in chs]) if chs else np.zeros((0, 6))
+        out = np.empty((len(ROWS), n))
+        counts = np.zeros(4, dtype=np.int64)
+        _frame_kernel(
+            np.ascontiguousarray(r_arr, dtype=float), view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c,
+            sp.amp_row, view.ua_row, view.ua_row_clamped, sp.conv, sc, flags,
+            view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
+            fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
+            view.force_noise.draw(n), ext, ch, lp.a, lp.b, lp.c, lp.d, lx, lp.start, out, counts,
+        )
+        # hand the state back
+        for j, law in enumerate(laws):
+            law._state = lx[lp.start[j]:lp.start[j + 1]].copy()
+        for c, nl in enumerate(chs):
+            nl.set_kernel_state(ch[c, 4], ch[c, 5])
+        loop._u_prev = float(sc[3])
+        view.dac.saturations += int(counts[0])
+        view.adc.saturations += int(counts[1])
+        if fadc is not None:
+            fadc.saturations += int(counts[2])
+        last = StageSample(float(out[4, -1]), float(out[6, -1]), float(out[7, -1]), float(out[8, -1]),
+                           float(out[3, -1]), float(out[5, -1]))
+        stage.kernel_commit(n, bool(flags[1]), int(counts[3]), last)
+        return LoopFrame(
+            k0=k0, t=(k0 + np.arange(n)) / stage.sample_rate_hz, r=r_arr, rdot=v_arr, rddot=a_arr,
+            u_ff=out[0], u=out[1], u_dac=out[2], applied_voltage=out[3], displacement=out[4],
+            true_displacement=out[5], force_voltage=out[6], charge=out[7], shunt_voltage=out[8],
+            dac_saturations=int(counts[0]), amplifier_saturations=int(counts[3]),
+            adc_saturations=int(counts[1]),
+        )
