@@ -33,7 +33,8 @@ setup(
     zip_safe=False,
     maintainer='nanopos maintainers',
     maintainer_email='maintainers@nanopos.dev',
-    description='Damping and tracking control laws, repetitive control, hysteresis compensation, LTI analysis and tuning.',
+    description=('Damping and tracking control laws, repetitive control, hysteresis compensation, '
+                 'LTI analysis and tuning.'),
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={'console_scripts': console_scripts},
