@@ -336,7 +336,9 @@ def table_4_5(quick: bool = True) -> list[ReproductionRecord]:
         me_t, mer_t, rmse_t, rmser_t = row.thesis
         note = NOTE_4_5 + f"; {res.periods} periods" + (" (quick size)" if quick else "")
         if res.amplifier_saturations:
-            note += f"; amplifier clipped {res.amplifier_saturations} samples at ±110 V"
+            note += (f"; amplifier clipped {res.amplifier_saturations} samples at ±110 V: the linear model's "
+                     "0.111 µm/V needs ≈125 V for the 13.9 µm peak of the 27 µm range at low f_p (the "
+                     "thesis' stage evidently had more large-signal gain, fig. 4.2), so these rows differ")
         me_note = note
         if row.frequency_hz == 200 and row.range_um == 13.5 and row.wt_gain == 0.45:
             me_note += "; printed 0.61 µm contradicts its 0.91 % of the 7.1 µm peak (0.065 µm): misplaced decimal"
