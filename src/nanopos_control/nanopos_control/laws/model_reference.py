@@ -330,8 +330,10 @@ class ModelReferenceParams:
         if modes is None:
             from nanopos_plant.models.presets import get_preset
 
-            modes = get_preset("table_3_1").model.modes
-        b0, a1, a0 = truncated_dominant_mode(modes, dominant_index)
+            chosen: Sequence[ModeLike] = get_preset("table_3_1").model.modes
+        else:
+            chosen = modes
+        b0, a1, a0 = truncated_dominant_mode(chosen, dominant_index)
         return cls(b0, a1, a0, filter_cutoff_hz=3000.0, reference_model_cutoff_hz=2000.0,
                    observer_cutoff_hz=2250.0)
 
