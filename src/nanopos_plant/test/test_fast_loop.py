@@ -7,9 +7,9 @@ from dataclasses import replace
 import control
 import numpy as np
 import pytest
+
 from nanopos_control.laws.base import LinearControlLaw
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
-
 from nanopos_plant.loop import ClosedLoop, LoopFrame
 from nanopos_plant.models.disturbances import ConstantDisturbance, SinusoidalDisturbance
 from nanopos_plant.models.hysteresis import ColemanHodgdon, table_2_1_params
