@@ -283,7 +283,7 @@ def unsupported_reason(loop: ClosedLoop) -> str | None:
 class _LawPlan:
     """The loop's laws as one block-diagonal system on [r, MEASUREMENT_CHANNELS] (rebuilt on change)."""
 
-    key: tuple[Any, ...]  # the law objects and their matrix arrays (held, so identities stay unique)
+    key: tuple[Any, ...]  # (law, A, B, C, D) per law, held so that identities stay unique
     a: FloatArray
     b: FloatArray
     c: FloatArray
@@ -291,13 +291,25 @@ class _LawPlan:
     start: IntArray
 
 
-def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan:
+def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan | None:
+    """The combined system of `laws` (the cached one when nothing changed), None if one has no compiled form."""
+    if cached is not None and len(cached.key) == 5 * len(laws):
+        same = True
+        for j, law in enumerate(laws):
+            if law is not cached.key[5 * j]:
+                same = False
+                break
+            quad = law.discrete_matrices()
+            key = cached.key
+            if not (quad[0] is key[5 * j + 1] and quad[1] is key[5 * j + 2] and quad[2] is key[5 * j + 3]
+                    and quad[3] is key[5 * j + 4]):
+                same = False
+                break
+        if same:
+            return cached
+    if any(law_unsupported_reason(law) is not None for law in laws):
+        return None
     mats = [law.discrete_matrices() for law in laws]
-    key = tuple(laws) + tuple(m for quad in mats for m in quad)
-    if cached is not None and len(cached.key) == len(key) and all(
-        x is y for x, y in zip(cached.key, key, strict=True)
-    ):
-        return cached
     sizes = [int(m[0].shape[0]) for m in mats]
     start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     n_x = int(start[-1])
@@ -313,6 +325,7 @@ def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan:
         for col_in, col in enumerate(cols):  # a channel read twice adds its columns
             b[s0:s1, col] += bj[:, col_in]
             d[j, col] += dj[0, col_in]
+    key = tuple(x for law, quad in zip(laws, mats, strict=True) for x in (law, *quad))
     return _LawPlan(key, a, b, c, d, start)
 
 
@@ -335,6 +348,7 @@ class FusedRunner:
     def __init__(self) -> None:
         self._laws: _LawPlan | None = None
         self._stage: _StagePlan | None = None
+        self._zeros: dict[int, FloatArray] = {}  # d_u = d_w = 0 frames (the kernel only reads them)
 
     def _stage_plan(self, view: Any) -> _StagePlan:
         key = (view.ab, view.ab_clamped, view.cd, view.cd_clamped, view.amp_c, view.dac, view.adc,
@@ -367,7 +381,7 @@ class FusedRunner:
             return None
         chs: tuple[ColemanHodgdon, ...] = view.nonlinearities  # type: ignore[assignment]
         laws = loop.feedforward + loop.feedback
-        lp = _law_plan(laws, self._laws) if all(law_unsupported_reason(law) is None for law in laws) else None
+        lp = _law_plan(laws, self._laws)
         if lp is None:
             return None
         self._laws = lp
@@ -385,7 +399,11 @@ class FusedRunner:
                           cached is not None, len(loop.feedforward)], dtype=np.int64)
         n_meas = n - 1 if cached is not None else n  # a cached y_k0 was converted already
         fadc = view.force_adc
-        ext = np.zeros((2, n))
+        ext = self._zeros.get(n)
+        if ext is None:
+            ext = self._zeros[n] = np.zeros((2, n))
+        if view.input_disturbance is not None or view.output_disturbance is not None:
+            ext = np.zeros((2, n))
         if view.input_disturbance is not None:
             ext[0] = [view.input_disturbance.value(k) for k in range(k0, k0 + n)]
         if view.output_disturbance is not None:

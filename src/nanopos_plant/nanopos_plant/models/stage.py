@@ -95,9 +95,10 @@ class DiscreteStage:
     outputs: tuple[str, ...] = OUTPUTS
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StageKernelView:
-    """What a compiled loop needs to step this stage exactly as `measure()`/`advance()` do.
+    """What a compiled loop needs to step this stage exactly as `measure()`/`advance()` do (a
+    snapshot taken by `kernel_view()`; changing its fields changes nothing in the stage).
 
     `xu` is the live state vector [x, held inputs] (a compiled loop updates it in place); the
     matrices are those of the current configuration; converters and noise streams are the stage's
