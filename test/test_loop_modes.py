@@ -1,73 +1,58 @@
 """Composed and distributed loops give the same samples; a dead controller trips the stage's watchdog.
 
 The loop runs DI (Table 3.6) on the Table 3.1 stage at 100 kHz with every noise source on and
-seed 0. The measurement frames are received over DDS by a subscriber in this test process.
+seed 7. The measurement frames are received over DDS by a subscriber in this test process.
 """
 from __future__ import annotations
 
 import itertools
 import json
 import signal
-import threading
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="needs the ROS environment: source env.sh")
 
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
 from nanopos_msgs.msg import StageMeasurementFrame  # noqa: E402
 from nanopos_plant.models.samples import MEASUREMENT_CHANNELS  # noqa: E402
 from nanopos_plant.nodes import frames, topics  # noqa: E402
 
 pytestmark = pytest.mark.ros
+sys.path.insert(0, str(Path(__file__).parent / "support"))
+from ros_listener import Listener  # noqa: E402
+
 N_SAMPLES = 2000  # 0.02 s at 100 kHz
 LOOP_ARGS = ("-p", "nodes:=[stage, trajectory, di_controller]", "-p", f"duration_s:={N_SAMPLES / 100e3}",
              "-p", "wait_for_subscriptions:=1", "-p", "seed:=7")
 
 
-class FrameRecorder:
-    """Subscribes /x/measurement in this process (its own context on the test's domain)."""
+class FrameRecorder(Listener):
+    """Every /x/measurement frame, received in this process."""
 
     def __init__(self, domain_id: int) -> None:
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("test_recorder", context=self.context)
-        self.frames: dict[int, frames.MeasurementArrays] = {}
-        self.node.create_subscription(StageMeasurementFrame, topics.axis_topic("x", topics.MEASUREMENT),
-                                      self._on_frame, topics.frame_qos())
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = False
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        super().__init__(domain_id, topics.axis_topic("x", topics.MEASUREMENT), StageMeasurementFrame,
+                         topics.frame_qos())
 
-    def _on_frame(self, msg: StageMeasurementFrame) -> None:
-        frame = frames.measurement_from_msg(msg)
-        self.frames[frame.first_sample] = frame
-
-    def _spin(self) -> None:
-        while not self._stop:
-            self.executor.spin_once(timeout_sec=0.05)
+    def frames(self) -> list[frames.MeasurementArrays]:
+        with self._lock:
+            received = [frames.measurement_from_msg(m) for m in self.messages]
+        return sorted(received, key=lambda f: f.first_sample)
 
     def samples(self) -> int:
-        return sum(len(f) for f in self.frames.values())
+        with self._lock:
+            return sum(len(m.displacement) for m in self.messages)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        ordered = [self.frames[k] for k in sorted(self.frames)]
+        ordered = self.frames()
         assert ordered and ordered[0].first_sample == 0, "the first frame (sample 0) was not received"
         for a, b in itertools.pairwise(ordered):
             assert b.first_sample == a.end_sample, f"frame gap between {a.end_sample} and {b.first_sample}"
         return {c: np.concatenate([getattr(f, c) for f in ordered]) for c in MEASUREMENT_CHANNELS}
-
-    def close(self) -> None:
-        self._stop = True
-        self._thread.join(timeout=5)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
 def _run_loop(ros_session, mode: str) -> dict[str, np.ndarray]:

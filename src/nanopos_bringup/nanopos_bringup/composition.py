@@ -17,12 +17,13 @@ import importlib
 import time
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any
+from typing import Any, cast
 
 from rclpy.duration import Duration
 from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
 
 from nanopos_plant.loop import ClosedLoop, LoopFrame
+from nanopos_plant.models.stage import SimulatedStage
 from nanopos_plant.nodes import frames
 from nanopos_plant.nodes.common import STATUS_ERROR, NanoposNode
 from nanopos_plant.nodes.stage_node import StageNode
@@ -122,7 +123,9 @@ class ComposedLoop:
         feedback = [c.port for c in self.controllers if c.binding.role != "feedforward"]
         publishers = [c for c in self.controllers if c.binding.role != "feedforward"] or self.controllers
         self._actuation_node = publishers[0] if publishers else None
-        self.loop = ClosedLoop(self.stage.stage, self.trajectory.trajectory, feedforward=feedforward,
+        # GuardedStage offers the SimulatedStage interface the loop uses, with the safe-output hook
+        guarded = cast(SimulatedStage, self.stage.stage)
+        self.loop = ClosedLoop(guarded, self.trajectory.trajectory, feedforward=feedforward,
                                feedback=feedback, computational_delay=int(self.stage._applied["computational_delay"]),
                                frame_size=n)
         self._amplifier_gain = float(self.stage.kernel.chain.amplifier.gain)

@@ -171,6 +171,10 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         code = 1
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while a frame was being published: a clean stop
     finally:
         if loop_node is not None:
             loop_node.destroy_node()

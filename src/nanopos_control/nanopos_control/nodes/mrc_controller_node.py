@@ -5,6 +5,8 @@ truncated to the plant preset's dominant mode (the piston mode of Table 3.1). Th
 are set to ω_c. Parameters: plant_gain, plant_damping, plant_stiffness, filter_cutoff_hz,
 reference_model_cutoff_hz, observer_cutoff_hz and those of `ControllerNode`.
 """
+from typing import Any, cast
+
 from nanopos_control.laws.model_reference import ModelReferenceControl, ModelReferenceParams
 from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
 from nanopos_plant.models.presets import StagePreset
@@ -13,7 +15,7 @@ from nanopos_plant.models.presets import StagePreset
 def _defaults(preset: StagePreset) -> ModelReferenceParams:
     modes = preset.model.modes
     dominant = 1 if len(modes) > 1 else 0  # Table 3.1: mode 2 is the piston mode (§3.2.1)
-    return ModelReferenceParams.table_3_7(modes, dominant_index=dominant)
+    return ModelReferenceParams.table_3_7(cast(Any, modes), dominant_index=dominant)
 
 
 BINDING = LawBinding(

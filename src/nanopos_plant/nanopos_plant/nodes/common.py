@@ -283,6 +283,10 @@ def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, SingleThreade
     except ValueError as error:  # a bad parameter file or value at start-up: one line, exit 1
         print(f"error: {error}", file=sys.stderr)
         code = 1
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the body was publishing: a clean stop
     finally:
         if node is not None:
             node.destroy_node()
