@@ -373,10 +373,15 @@ class SimulatedStage:
         """Apply a law's `stage_requirements()`.
 
         Keys: filter_cutoff_hz / filter_order (both filters), reconstruction_cutoff_hz,
-        anti_aliasing_cutoff_hz, shunt_inductance + shunt_resistance (or shunt: ShuntConfig|None),
+        anti_aliasing_cutoff_hz, shunt_inductance(_h) + shunt_resistance(_ohm) (or shunt: ShuntConfig|None),
         sensor_noise_density, payload_on.
         """
         req = dict(requirements)
+        # The laws and the analysis name the shunt with its units (shunt_inductance_h, _ohm).
+        renames = (("shunt_inductance_h", "shunt_inductance"), ("shunt_resistance_ohm", "shunt_resistance"))
+        for unit_name, name in renames:
+            if unit_name in req:
+                req[name] = req.pop(unit_name)
         known = {
             "filter_cutoff_hz", "filter_order", "reconstruction_cutoff_hz", "anti_aliasing_cutoff_hz",
             "shunt_inductance", "shunt_resistance", "shunt", "sensor_noise_density", "payload_on",
