@@ -1,0 +1,1 @@
+"""Imaging: two-axis raster scans of synthetic samples, SPM image formation, distortion figures."""
