@@ -22,6 +22,7 @@ checked against ClosedLoop's to show it computes the same numbers.
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import sys
 import time
@@ -50,7 +51,7 @@ UM = 1e-6
 FS = 100e3
 N_FUSED = 200_000  # 2 s simulated
 N_PYTHON = 20_000
-REPEATS = 3
+REPEATS = 5
 TARGET_RATE = 100_000.0
 TARGET_FRACTION = 0.25
 
@@ -242,7 +243,8 @@ def main() -> None:
     import numba
 
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}, numba {numba.__version__}, "
-          f"python-control {control.__version__}")
+          f"python-control {control.__version__}; {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f} (the machine is shared: rates are best of {REPEATS})")
     t0 = time.perf_counter()
     make_loop("DI").run(200)  # first call: numba loads (or compiles, first time ever) the kernel
     Reference("DI", 200).run()
@@ -305,6 +307,7 @@ def main() -> None:
             results.append((f"{scheme} frame_size {n_frame}: >= {TARGET_FRACTION:.0%} of the reference loop "
                             f"({rate / rate_ref:.1%})", "", rate >= TARGET_FRACTION * rate_ref))
         print()
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
     for text, _, ok in results:
         print(f"{'PASS' if ok else 'FAIL'}  {text}")
 

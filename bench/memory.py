@@ -47,17 +47,18 @@ def main() -> None:
     per_second = int(FS) // FRAME
     print(f"{SECONDS} s simulated = {SECONDS * int(FS):,} samples in frames of {FRAME}; compiled path: "
           f"{loop.compiled_unsupported_reason() is None}")
-    print(f"{'t_sim s':>7} {'RSS MB':>8} {'peak MB':>8} {'wall s':>7}")
     start = time.perf_counter()
     series: list[tuple[float, float]] = []
     worst_error = 0.0
-    for second in range(1, SECONDS + 1):
+    for _second in range(SECONDS):
         for _ in range(per_second):
             frame = loop.run_frame()
             worst_error = max(worst_error, float(abs(frame.error).max()))  # use it, then drop it
             del frame
         series.append((rss_mb(), peak_mb()))
-        print(f"{second:7d} {series[-1][0]:8.1f} {series[-1][1]:8.1f} {time.perf_counter() - start:7.1f}")
+    print("RSS (MB) at the end of each simulated second:")
+    for row in range(0, SECONDS, 10):
+        print(f"  s {row + 1:2d}-{row + 10:2d}: " + " ".join(f"{rss:7.2f}" for rss, _ in series[row:row + 10]))
     growth_rss = series[-1][0] - series[0][0]
     growth_peak = series[-1][1] - series[0][1]
     wall = time.perf_counter() - start
