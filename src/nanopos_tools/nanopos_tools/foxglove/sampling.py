@@ -1,0 +1,153 @@
+"""Display decimation for the Foxglove bridge (no ROS here).
+
+The loop publishes frames of N consecutive samples at fs (100 kHz for chapter 3); a browser
+plot wants a few hundred points per second per signal. Two rules decide what is shown:
+
+- *stride*: from every frame, the samples with k ≡ 0 (mod stride), stride = round(fs / display
+  rate) — evenly spaced in simulated time, the same k in every signal of one axis, so r, y, e
+  and u of one displayed sample belong together;
+- *budget*: when the loop runs faster than real time, the stride alone would give more than
+  `display_rate_hz` samples per wall second; a token bucket then drops whole frames, so what
+  is shown are unbroken stretches of simulated time with gaps between them.
+
+`LoopJoiner` collects the selected samples of the reference, measurement and actuation frames
+of one axis (they arrive on three topics, in any order) and hands out one record per displayed
+sample {t, k, r, y, error, u, …} once every expected topic has delivered its part for a frame.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+_UM = 1e6  # m → µm, for the display-only *_um fields (Foxglove plots do not rescale)
+
+
+def stride(sample_rate_hz: float, display_rate_hz: float) -> int:
+    """Samples between two displayed ones: round(fs / display rate), at least 1."""
+    if not sample_rate_hz > 0 or not display_rate_hz > 0:
+        raise ValueError(f"sample_rate_hz ({sample_rate_hz}) and display_rate_hz ({display_rate_hz}) must be > 0")
+    return max(1, round(sample_rate_hz / display_rate_hz))
+
+
+def selected_offsets(first_sample: int, n: int, every: int) -> range:
+    """Offsets i in [0, n) of a frame starting at k0 = first_sample with (k0 + i) % every == 0."""
+    first = (-first_sample) % every
+    return range(first, n, every)
+
+
+class RateBudget:
+    """Token bucket: `rate_hz` tokens per second of wall time, at most `burst` banked."""
+
+    def __init__(self, rate_hz: float, burst: float) -> None:
+        if not rate_hz > 0 or not burst > 0:
+            raise ValueError(f"rate_hz ({rate_hz}) and burst ({burst}) must be > 0")
+        self.rate_hz = float(rate_hz)
+        self.burst = float(burst)
+        self._tokens = float(burst)
+        self._last: float | None = None
+
+    def take(self, count: float, now: float) -> bool:
+        """Spend `count` tokens at wall time `now` (s) if there are enough; False leaves them banked."""
+        if self._last is not None:
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate_hz)
+        self._last = now
+        if count <= self._tokens:
+            self._tokens -= count
+            return True
+        return False
+
+
+# The parts of a displayed loop sample: topic key -> {record field: message field}.
+LOOP_FIELDS: dict[str, dict[str, str]] = {
+    "reference": {"r": "position", "rdot": "velocity"},
+    "measurement": {"y": "displacement", "w": "true_displacement", "force_voltage": "force_voltage",
+                    "charge": "charge", "applied_voltage": "applied_voltage"},
+    "actuation": {"u": "control_voltage", "u_ff": "feedforward_voltage"},
+}
+
+
+@dataclass
+class _Partial:
+    sample_rate_hz: float
+    ks: list[int]
+    parts: dict[str, dict[str, FloatArray]] = field(default_factory=dict)
+
+
+class LoopJoiner:
+    """Joins the strided samples of reference, measurement and actuation frames by sample index."""
+
+    def __init__(self, display_rate_hz: float, expected: Iterable[str] = ("reference", "measurement", "actuation"),
+                 burst_s: float = 0.5, max_pending: int = 64) -> None:
+        self.display_rate_hz = float(display_rate_hz)
+        self.budget = RateBudget(self.display_rate_hz, max(1.0, self.display_rate_hz * burst_s))
+        self.expected = set(expected)
+        unknown = self.expected - set(LOOP_FIELDS)
+        if unknown or "measurement" not in self.expected:
+            raise ValueError(f"expected must include measurement and only {sorted(LOOP_FIELDS)}, "
+                             f"got {sorted(self.expected)}")
+        self.max_pending = max_pending
+        self._pending: dict[int, _Partial] = {}
+        self.dropped_frames = 0
+        self.last_first_sample = -1
+
+    def add(self, key: str, first_sample: int, sample_rate_hz: float, arrays: Mapping[str, Any],
+            now: float) -> list[dict[str, float]]:
+        """Add one frame's arrays (message field -> float64 values) of topic `key`; returns the
+        records completed by it (possibly those of older frames that will not be completed)."""
+        if key not in self.expected:
+            return []
+        every = stride(sample_rate_hz, self.display_rate_hz)
+        n = len(next(iter(arrays.values()))) if arrays else 0
+        offsets = selected_offsets(first_sample, n, every)
+        if len(offsets) == 0:
+            return []
+        partial = self._pending.get(first_sample)
+        if partial is None:
+            partial = _Partial(float(sample_rate_hz), [first_sample + i for i in offsets])
+            self._pending[first_sample] = partial
+        index = np.fromiter(offsets, dtype=np.intp, count=len(offsets))
+        partial.parts[key] = {record: np.asarray(arrays[name], dtype=np.float64)[index]
+                              for record, name in LOOP_FIELDS[key].items() if name in arrays}
+        out: list[dict[str, float]] = []
+        if len(self._pending) > self.max_pending:  # parts that never came: show what there is
+            for k0 in sorted(self._pending)[: len(self._pending) - self.max_pending]:
+                out += self._finish(k0, now)
+        if self.expected <= partial.parts.keys():
+            out += self._finish(first_sample, now)
+        return out
+
+    def _finish(self, k0: int, now: float) -> list[dict[str, float]]:
+        partial = self._pending.pop(k0)
+        if not self.budget.take(len(partial.ks), now):
+            self.dropped_frames += 1
+            return []
+        self.last_first_sample = k0
+        columns: dict[str, FloatArray] = {}
+        for part in partial.parts.values():
+            columns.update(part)
+        if "r" in columns and "y" in columns:
+            columns["error"] = columns["r"] - columns["y"]  # e = r - y_m, the tracking error
+        for name in ("r", "y", "w", "error"):
+            if name in columns:
+                columns[f"{name}_um"] = columns[name] * _UM
+        fs = partial.sample_rate_hz
+        records = []
+        for j, k in enumerate(partial.ks):
+            record: dict[str, float] = {"t": k / fs, "k": k}
+            for name, values in columns.items():
+                value = float(values[j])
+                if math.isfinite(value):  # JSON has no NaN/inf: leave the field out
+                    record[name] = value
+            records.append(record)
+        return records
+
+    def reset(self) -> None:
+        """Forget partial frames (a new run started at a lower sample index)."""
+        self._pending.clear()
+        self.last_first_sample = -1

@@ -1,0 +1,296 @@
+"""foxglove_bridge — live view and live tuning of a nanopos loop from Foxglove (issue 14).
+
+    nanopos run nanopos_tools foxglove_bridge            # then open ws://localhost:8765 in Foxglove
+
+Off by default: nothing in the suite starts it. It serves the Foxglove WebSocket protocol
+(foxglove-sdk, subprotocol foxglove.websocket.v1) on `host:port` and offers:
+
+Channels (JSON, schemas in nanopos_tools.foxglove.channels), found in the ROS graph every
+`discovery_period_s`:
+  /<axis>/loop              one message per displayed sample {t, k, r, y, w, error, u, u_ff, …}
+                            (SI, plus r_um, y_um, w_um, error_um) joined from /<axis>/reference,
+                            /<axis>/measurement and /<axis>/actuation: the samples k ≡ 0 mod
+                            round(fs / display_rate_hz), and at most display_rate_hz of them per
+                            second of wall time (whole frames are skipped when the loop runs faster)
+  /<axis>/loop_statistics   LoopStatistics, at most statistics_rate_hz
+  <estimates topic>         every ParameterEstimates topic (e.g. /x/estimates), at most display_rate_hz
+  /<axis>/stage_events      every StageEvent
+ROS subscriptions exist only while a Foxglove client is subscribed to the channel, so an idle
+bridge costs the loop nothing; they are best effort (a slow display never holds the loop back).
+
+Parameters: every node with parameter services, as `/node/param` (Foxglove's parameter
+protocol: getParameters, setParameters, subscribeParameterUpdates). A set is forwarded to the
+node's own set_parameters_atomically service (one request per node), so the node's validation
+decides; a rejection is sent to Foxglove as a status message (level error) with the node's
+reason, and the value read back afterwards is the one in force (the old one). Changes made
+elsewhere (`nanopos param set`) reach subscribed clients through /parameter_events.
+
+Parameters of the bridge:
+  host (string, read-only)        interface to listen on (127.0.0.1; use an ssh tunnel for remote)
+  port (int, read-only)           TCP port (8765; 0 = any free port, logged at start)
+  display_rate_hz (float, Hz)     displayed samples per second per signal
+  statistics_rate_hz (float, Hz)  loop statistics messages per second
+  discovery_period_s (float, s)   how often to look for new topics and nodes
+  parameter_timeout_s (float, s)  longest wait for a node's parameter service
+  frame_depth (int, read-only)    history depth of the frame subscriptions
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import foxglove
+from foxglove import Channel
+from foxglove.websocket import Capability, ChannelView, Client, ServerListener
+from rclpy.clock import Clock, ClockType
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from nanopos_msgs.msg import (
+    ActuationFrame,
+    LoopStatistics,
+    ParameterEstimates,
+    ReferenceFrame,
+    StageEvent,
+    StageMeasurementFrame,
+)
+from nanopos_plant.nodes import topics
+from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, run_node
+from nanopos_tools.foxglove import channels as fc
+from nanopos_tools.foxglove.ros_parameters import RosParameterMirror
+from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget
+
+SPECS = [
+    ParameterSpec("host", "127.0.0.1", "interface the WebSocket server listens on", read_only=True),
+    ParameterSpec("port", 8765, "TCP port of the WebSocket server (0 = any free port)", "", 0, 65535,
+                  read_only=True),
+    ParameterSpec("display_rate_hz", 200.0, "displayed samples per second per signal", "Hz", 1.0, 1.0e4),
+    ParameterSpec("statistics_rate_hz", 10.0, "loop statistics messages per second", "Hz", 0.1, 1.0e3),
+    ParameterSpec("discovery_period_s", 1.0, "period of the search for new topics and nodes", "s", 0.05, 60.0),
+    ParameterSpec("parameter_timeout_s", 3.0, "longest wait for a node's parameter service", "s", 0.1, 60.0),
+    ParameterSpec("frame_depth", 10, "history depth of the frame subscriptions (keep last)", "messages", 1, 1000,
+                  read_only=True),
+]
+FRAME_TYPES = {"reference": ReferenceFrame, "measurement": StageMeasurementFrame, "actuation": ActuationFrame}
+_FRAME_FIELDS = {"reference": ("position", "velocity"),
+                 "measurement": ("displacement", "true_displacement", "force_voltage", "charge", "applied_voltage"),
+                 "actuation": ("control_voltage", "feedforward_voltage")}
+_TYPE_NAMES = {"nanopos_msgs/msg/StageMeasurementFrame": "measurement",
+               "nanopos_msgs/msg/LoopStatistics": "statistics",
+               "nanopos_msgs/msg/ParameterEstimates": "estimates",
+               "nanopos_msgs/msg/StageEvent": "events"}
+
+
+def _best_effort(depth: int) -> QoSProfile:
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+@dataclass
+class View:
+    """One Foxglove channel and the ROS subscriptions that feed it (created on demand)."""
+
+    channel: Channel
+    subscribe: Callable[[], list[Any]]
+    subscriptions: list[Any] = field(default_factory=list)
+
+
+class _Listener(ServerListener):
+    """foxglove-sdk ServerListener: calls arrive on the server's threads."""
+
+    def __init__(self, bridge: FoxgloveBridgeNode) -> None:
+        self.bridge = bridge
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.bridge.client_subscription(client.id, channel.id, True)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        self.bridge.client_subscription(client.id, channel.id, False)
+
+    def on_get_parameters(self, client: Client, param_names: list[str],
+                          request_id: str | None = None) -> list[foxglove.Parameter]:
+        return self.bridge.parameters.foxglove_parameters(param_names)
+
+    def on_set_parameters(self, client: Client, parameters: list[foxglove.Parameter],
+                          request_id: str | None = None) -> list[foxglove.Parameter]:
+        return self.bridge.set_parameters_from_foxglove(parameters)
+
+
+class FoxgloveBridgeNode(NanoposNode):
+    """The bridge (see the module docstring)."""
+
+    def __init__(self, node_name: str = "foxglove_bridge", **kwargs: Any) -> None:
+        super().__init__(node_name, SPECS, **kwargs)
+        self.values = self.parameter_values()
+        self._watch_lock = threading.Lock()
+        self._watchers: dict[int, set[int]] = {}  # Foxglove channel id -> client ids subscribed
+        self._views: dict[str, View] = {}  # by Foxglove topic
+        self._joiners: dict[str, LoopJoiner] = {}  # by axis
+        self._last_k0: dict[str, int] = {}
+        self._fox_context = foxglove.Context()
+        self.parameters = RosParameterMirror(self, float(self.values["parameter_timeout_s"]),
+                                             self._publish_parameter_values)
+        self.server = foxglove.start_server(
+            name="nanopos", host=str(self.values["host"]), port=int(self.values["port"]),
+            capabilities=[Capability.Parameters], server_listener=_Listener(self), context=self._fox_context)
+        self._reconcile_signal = self.create_guard_condition(self._reconcile)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery_timer = self.create_timer(float(self.values["discovery_period_s"]), self._discover,
+                                                  clock=steady)
+        self.get_logger().info(f"foxglove bridge listening on ws://{self.values['host']}:{self.server.port}")
+        self._discover()
+
+    # -- parameters of the bridge ---------------------------------------------------------------
+    def validate_parameters(self, values: Any) -> None:
+        if float(values["display_rate_hz"]) < float(values["statistics_rate_hz"]) / 100.0:
+            raise ValueError("display_rate_hz must be at least statistics_rate_hz / 100")
+
+    def apply_parameters(self, values: Any) -> None:
+        self.values = dict(values)
+        self.parameters.timeout_s = float(values["parameter_timeout_s"])
+        for joiner in self._joiners.values():
+            joiner.display_rate_hz = float(values["display_rate_hz"])
+            joiner.budget = RateBudget(joiner.display_rate_hz, max(1.0, joiner.display_rate_hz * 0.5))
+        self._discovery_timer.timer_period_ns = int(float(values["discovery_period_s"]) * 1e9)
+        self._discovery_timer.reset()
+
+    # -- Foxglove -> bridge (server threads) -------------------------------------------------------
+    def client_subscription(self, client_id: int, channel_id: int, subscribed: bool) -> None:
+        with self._watch_lock:
+            clients = self._watchers.setdefault(channel_id, set())
+            if subscribed:
+                clients.add(client_id)
+            else:
+                clients.discard(client_id)
+        self._reconcile_signal.trigger()
+
+    def set_parameters_from_foxglove(self, parameters: list[foxglove.Parameter]) -> list[foxglove.Parameter]:
+        outcomes = self.parameters.set_from_foxglove([(p.name, p.get_value()) for p in parameters])
+        for outcome in outcomes:
+            if outcome.accepted:
+                self.get_logger().info(f"set from Foxglove: {outcome.name}")
+            else:
+                self.get_logger().warning(f"rejected from Foxglove: {outcome.name}: {outcome.reason}")
+                self.server.publish_status(f"{outcome.name} rejected: {outcome.reason}", foxglove.StatusLevel.Error,
+                                           id=f"set:{outcome.name}")
+        return self.parameters.foxglove_parameters([p.name for p in parameters])
+
+    def _publish_parameter_values(self, parameters: list[foxglove.Parameter]) -> None:
+        if parameters:
+            self.server.publish_parameter_values(parameters)
+
+    # -- discovery and subscriptions (executor thread) ---------------------------------------------------
+    def _discover(self) -> None:
+        self.apply_pending()
+        self.parameters.update_graph()
+        for name, types in self.get_topic_names_and_types():
+            for type_name in types:
+                kind = _TYPE_NAMES.get(type_name)
+                if kind == "measurement" and name.endswith("/" + topics.MEASUREMENT) and "/lockstep/" not in name:
+                    self._loop_view(name[: -len(topics.MEASUREMENT) - 1])
+                elif kind == "statistics":
+                    self._message_view(name, LoopStatistics, fc.STATISTICS_SCHEMA, fc.statistics_record,
+                                       "statistics_rate_hz", _best_effort(1))
+                elif kind == "estimates":
+                    self._message_view(name, ParameterEstimates, fc.ESTIMATES_SCHEMA, fc.estimates_record,
+                                       "display_rate_hz", _best_effort(10))
+                elif kind == "events":
+                    self._message_view(name, StageEvent, fc.EVENT_SCHEMA, fc.event_record, None,
+                                       topics.events_qos())
+        self._reconcile()
+        self.set_status(STATUS_OK, f"{len(self._views)} channels, {len(self.parameters.node_names())} nodes",
+                        {"channels": ", ".join(sorted(self._views))})
+
+    def _reconcile(self) -> None:
+        with self._watch_lock:
+            watched = {cid for cid, clients in self._watchers.items() if clients}
+        for view in self._views.values():
+            wanted = view.channel.id() in watched
+            if wanted and not view.subscriptions:
+                view.subscriptions = view.subscribe()
+                self.get_logger().info(f"{view.channel.topic()}: subscribed to "
+                                       f"{', '.join(s.topic_name for s in view.subscriptions)}")
+            elif not wanted and view.subscriptions:
+                self.get_logger().info(f"{view.channel.topic()}: no Foxglove subscriber, ROS subscriptions dropped")
+                for subscription in view.subscriptions:
+                    self.destroy_subscription(subscription)
+                view.subscriptions = []
+
+    def _loop_view(self, prefix: str) -> None:
+        topic = f"{prefix}/loop"
+        if topic in self._views:
+            return
+        channel = Channel(topic, schema=fc.LOOP_SCHEMA, context=self._fox_context)
+
+        def subscribe() -> list[Any]:
+            present = {name for name, _types in self.get_topic_names_and_types()}
+            expected = [key for key in FRAME_TYPES if f"{prefix}/{key}" in present or key == "measurement"]
+            self._joiners[prefix] = LoopJoiner(float(self.values["display_rate_hz"]), expected)
+            depth = int(self.values["frame_depth"])
+            return [self.create_subscription(FRAME_TYPES[key], f"{prefix}/{key}", self._frame_callback(prefix, key),
+                                             _best_effort(depth)) for key in expected]
+        self._views[topic] = View(channel, subscribe)
+
+    def _frame_callback(self, prefix: str, key: str) -> Callable[[Any], None]:
+        names = _FRAME_FIELDS[key]
+        view_topic = f"{prefix}/loop"
+
+        def callback(msg: Any) -> None:
+            joiner = self._joiners.get(prefix)
+            if joiner is None:
+                return
+            k0 = int(msg.first_sample)
+            if key == "measurement":
+                last = self._last_k0.get(prefix, -1)
+                if k0 < last:  # a new run: start the display afresh
+                    joiner.reset()
+                    self.server.clear_session()
+                self._last_k0[prefix] = k0
+            records = joiner.add(key, k0, float(msg.sample_rate_hz), {n: getattr(msg, n) for n in names},
+                                 time.monotonic())
+            if records:
+                channel = self._views[view_topic].channel
+                fs = float(msg.sample_rate_hz)
+                for record in records:
+                    channel.log(record, log_time=round(record["k"] * 1e9 / fs))
+        return callback
+
+    def _message_view(self, topic: str, msg_type: type, schema: dict[str, Any],
+                      to_record: Callable[[Any], dict[str, Any]], rate_parameter: str | None,
+                      qos: QoSProfile) -> None:
+        if topic in self._views:
+            return
+        channel = Channel(topic, schema=schema, context=self._fox_context)
+
+        def subscribe() -> list[Any]:
+            budget = None
+            if rate_parameter is not None:
+                rate = float(self.values[rate_parameter])
+                budget = RateBudget(rate, 1.0)
+
+            def callback(msg: Any) -> None:
+                if budget is not None and not budget.take(1.0, time.monotonic()):
+                    return
+                channel.log(to_record(msg), log_time=fc.stamp_nanoseconds(msg.header.stamp))
+            return [self.create_subscription(msg_type, topic, callback, qos)]
+        self._views[topic] = View(channel, subscribe)
+
+    def destroy_node(self) -> None:
+        try:
+            self.server.stop()
+        finally:
+            for view in self._views.values():
+                view.channel.close()
+            self.parameters.destroy()
+            super().destroy_node()
+
+
+
+def main(args: list[str] | None = None) -> None:
+    raise SystemExit(run_node(FoxgloveBridgeNode, args))
+
+
+if __name__ == "__main__":
+    main()
