@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 import yaml
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from nanopos_tools.cli.ros import CliError, cli_node, message_class, message_to_data, node_names, wait_for
 
@@ -32,7 +32,7 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--once", action="store_true", help="print one message and exit")
     p.add_argument("-n", "--count", type=int, default=0, help="exit after N messages")
     p.add_argument("--max-array", type=int, default=8, help="array items shown per field (0: all)")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the topic")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the topic and its first message")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p = verbs.add_parser("hz", help="message rate of a topic")
     p.add_argument("topic")
@@ -88,8 +88,7 @@ def run_topic(args: argparse.Namespace) -> int:
                     sys.stdout.write(yaml.safe_dump(data, sort_keys=False) + "---\n")
                     sys.stdout.flush()
 
-        node.create_subscription(cls, topic, on_message, qos_profile_sensor_data
-                                 if topic == "/clock" else 10)
+        node.create_subscription(cls, topic, on_message, matching_qos(node, topic))
         start = time.monotonic()
         last_report = start
         try:
@@ -98,6 +97,8 @@ def run_topic(args: argparse.Namespace) -> int:
                 now = time.monotonic()
                 if wanted and len(received) >= wanted:
                     break
+                if args.verb == "echo" and not received and now - start > args.timeout:
+                    raise CliError(f"no message on {topic} within {args.timeout:g} s")
                 if args.verb == "hz":
                     if now - last_report >= 1.0 and not args.json:
                         print(_rate_text(received), flush=True)
@@ -109,6 +110,22 @@ def run_topic(args: argparse.Namespace) -> int:
         if args.verb == "hz" and args.json:
             print(json.dumps(_rate(received)))
     return 0
+
+
+def matching_qos(node: Any, topic: str) -> QoSProfile:
+    """A subscription QoS every current publisher of `topic` is compatible with (as ros2 topic
+    echo does): best effort if any publisher is, transient local only if all are."""
+    infos = node.get_publishers_info_by_topic(topic)
+    profile = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST)
+    if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+        profile.reliability = ReliabilityPolicy.BEST_EFFORT
+    else:
+        profile.reliability = ReliabilityPolicy.RELIABLE
+    if infos and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+        profile.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    else:
+        profile.durability = DurabilityPolicy.VOLATILE
+    return profile
 
 
 def _rate(stamps: list[float]) -> dict[str, float]:
