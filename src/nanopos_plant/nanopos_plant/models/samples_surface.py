@@ -34,7 +34,8 @@ FloatArray = NDArray[np.float64]
 class Surface(Protocol):
     """A sample: h(x, y) in m at lateral positions in m."""
 
-    kind: str
+    @property
+    def kind(self) -> str: ...
 
     def height(self, x: ArrayLike, y: ArrayLike) -> FloatArray: ...
 

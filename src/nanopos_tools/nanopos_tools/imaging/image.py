@@ -15,7 +15,7 @@ Distortion figures (per image): RMS height error against the truth (absolute, an
 truth's RMS height variation); grating pitch along x and y (the fundamental's frequency found by
 fitting an offset plus fundamental and third harmonic to all rows/columns, a least-squares
 periodogram) and its relative error; the lateral shift of trace and retrace against the truth by
-cross-correlation along x with a parabolic sub-pixel peak (modulo the pitch for a grating: within
+cross-correlation along x refined to sub-pixel by least squares (modulo the pitch for a grating: within
 ± pitch/2), and the trace–retrace offset as the difference of the two shifts.
 """
 from __future__ import annotations
@@ -101,8 +101,9 @@ def form_images(signals: ScanSignals, position: str = "reference") -> ScanImages
     lam, n_px = s.linear_amplitude, s.pixels
     col = np.floor((px_x + lam) / (2.0 * lam) * n_px).astype(np.int64)
     inside = (row >= 0) & (row < s.lines) & (col >= 0) & (col < n_px) & (np.abs(s.r_x) <= lam)
-    x_centres = -lam + (np.arange(n_px) + 0.5) * (2.0 * lam / n_px)
-    y_centres = -0.5 * s.line_pitch * (s.lines - 1) + s.line_pitch * np.arange(s.lines)
+    x_centres = np.asarray(-lam + (np.arange(n_px) + 0.5) * (2.0 * lam / n_px), dtype=np.float64)
+    y_centres = np.asarray(-0.5 * s.line_pitch * (s.lines - 1) + s.line_pitch * np.arange(s.lines),
+                           dtype=np.float64)
     images = []
     for direction, half in (("trace", phase < 0.5), ("retrace", phase >= 0.5)):
         keep = inside & half
@@ -165,8 +166,9 @@ def estimate_pitch(img: FloatArray, spacing: float, guess: float, axis: int = 1)
 def lateral_shift(a: FloatArray, b: FloatArray, spacing: float, max_shift: float | None = None) -> float:
     """x shift (m) of image b relative to a (b(x) ≈ a(x − shift)), by cross-correlation along rows.
 
-    Lags up to `max_shift` (default a quarter of the width); the plain correlation sum (not
-    normalised by the overlap) so that equal images peak at zero lag; parabolic sub-pixel peak.
+    Integer lags up to `max_shift` (default a quarter of the width) by the plain correlation sum
+    (not normalised by the overlap, so equal images peak at zero lag), then the sub-pixel shift
+    that minimises the mean squared difference with `a` moved by linear interpolation.
     A periodic pattern determines a shift only modulo its period: pass max_shift = period/2.
     """
     fa, fb = _filled(a), _filled(b)
@@ -180,12 +182,18 @@ def lateral_shift(a: FloatArray, b: FloatArray, spacing: float, max_shift: float
         else:
             corr[j] = np.sum(fa[:, -lag:] * fb[:, : n + lag])
     i = int(np.argmax(corr))
-    frac = 0.0
-    if 0 < i < lags.size - 1:
-        c0, c1, c2 = corr[i - 1], corr[i], corr[i + 1]
-        denom = c0 - 2.0 * c1 + c2
-        frac = 0.5 * (c0 - c2) / denom if denom != 0 else 0.0
-    return float((lags[i] + frac) * spacing)
+    cols = np.arange(n, dtype=float)
+
+    def mismatch(shift_px: float) -> float:
+        """Mean squared difference of b and a moved by shift_px (linear interpolation) on the overlap."""
+        src = cols - shift_px
+        valid = (src >= 0.0) & (src <= n - 1.0)
+        moved = np.array([np.interp(src[valid], cols, row) for row in fa])
+        return float(np.mean((fb[:, valid] - moved) ** 2))
+
+    best = minimize_scalar(mismatch, bounds=(lags[i] - 1.0, lags[i] + 1.0), method="bounded",
+                           options={"xatol": 1e-3})
+    return float(best.x * spacing)
 
 
 @dataclass(frozen=True)
@@ -226,10 +234,14 @@ def image_figures(image: ScanImage, surface: Any) -> ImageFigures:
     shift = lateral_shift(truth, image.height, image.pixel_size, _max_shift(surface))
     pitch_x = pitch_y = ex = ey = None
     if getattr(surface, "kind", "") == "grating":
-        pitch_x = estimate_pitch(image.height, image.pixel_size, surface.pitch_x, axis=1)
-        dy = float(image.y_centres[1] - image.y_centres[0])
-        pitch_y = estimate_pitch(image.height, dy, surface.pitch_y, axis=0)
-        ex, ey = pitch_x / surface.pitch_x - 1.0, pitch_y / surface.pitch_y - 1.0
+        rows, cols = image.height.shape
+        if cols >= 8:  # too few samples along an axis: no pitch figure for it
+            pitch_x = estimate_pitch(image.height, image.pixel_size, surface.pitch_x, axis=1)
+            ex = pitch_x / surface.pitch_x - 1.0
+        if rows >= 8:
+            dy = float(image.y_centres[1] - image.y_centres[0])
+            pitch_y = estimate_pitch(image.height, dy, surface.pitch_y, axis=0)
+            ey = pitch_y / surface.pitch_y - 1.0
     return ImageFigures(rms, rms / spread if spread > 0 else math.nan, shift, pitch_x, pitch_y, ex, ey,
                         float(np.mean(image.counts > 0)))
 

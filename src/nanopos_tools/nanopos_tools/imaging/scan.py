@@ -50,11 +50,11 @@ FloatArray = NDArray[np.float64]
 
 SCHEMES = ("feedforward", "hysteresis", "di", "mrc", "di_rc")
 SCHEME_LABELS = {
-    "feedforward": "open-loop FF u = r/G(0)",
-    "hysteresis": "FF + hysteresis comp. (2.11)",
-    "di": "DI (Table 3.6)",
-    "mrc": "MRC (Table 3.7)",
-    "di_rc": "DI + RC (4.6)",
+    "feedforward": "open-loop FF r/G(0)",
+    "hysteresis": "FF + hyst. comp.",
+    "di": "DI (Tab. 3.6)",
+    "mrc": "MRC (Tab. 3.7)",
+    "di_rc": "DI + RC",
 }
 TABLE_3_6 = DampingIntegralParams(integral_gain=6.68e10, filter_cutoff_hz=2150.0)  # k_i 6.68e4 V/(µm s)
 Y_MODES = ("ramp", "staircase")
