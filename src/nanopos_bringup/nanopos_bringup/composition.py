@@ -173,6 +173,8 @@ class ComposedLoop:
         if self._actuation_node is not None:
             self._actuation_node.publish_actuation(frames.ActuationArrays(
                 k0, fs, frame.u, frame.u_ff, frame.u_dac / self._amplifier_gain))
+        for controller in self.controllers:
+            controller.on_frame(k0, frame.n)  # per-frame state of the scheme nodes (estimates, ...)
         self.stage.publish_clock(k0 + frame.n)
 
     def wait_for_delivery(self, timeout_s: float = 2.0) -> None:

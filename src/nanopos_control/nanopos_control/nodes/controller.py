@@ -106,12 +106,13 @@ def _float_defaults(instance: Any) -> Any:
 class ControllerNode(NanoposNode):
     """Base of the scheme controller nodes (see the module docstring)."""
 
-    binding: ClassVar[LawBinding]
+    binding: LawBinding  # set by each scheme class; choose_binding() may set it per instance
     default_name: ClassVar[str] = "controller"
 
     def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name or self.default_name, _base_specs(self.binding), **kwargs)
+        self.choose_binding()  # hook: a read-only parameter may pick the law (e.g. RC's inner law)
         binding = self.binding
-        super().__init__(node_name or self.default_name, _base_specs(binding), **kwargs)
         preset = get_preset(str(self.get_parameter("plant_preset").value))
         defaults = _float_defaults(binding.defaults(preset))
         self.declare_specs([
@@ -144,6 +145,16 @@ class ControllerNode(NanoposNode):
         self.set_status(STATUS_OK, f"{type(self.law).__name__} ready")
         self.get_logger().info(f"{self.get_name()} ready: {type(self.law).__name__} {self.law.params}")
 
+    # -- hooks of the scheme nodes ------------------------------------------------------------
+    def choose_binding(self) -> None:
+        """Called after the base parameters are declared and before the law's: a scheme node may
+        declare a read-only choice here and set `self.binding` from it. Default: nothing."""
+
+    def on_frame(self, first_sample: int, n: int) -> None:
+        """Called once per frame after its n samples from `first_sample` on were stepped (composed: by
+        the loop after the frame is published; distributed: when the node's frame is complete), before
+        the next frame boundary. Scheme nodes publish per-frame state (estimates) here. Default: nothing."""
+
     # -- parameters -----------------------------------------------------------------------
     def _params(self, values: Mapping[str, Any]) -> Any:
         return params_from_values(self.binding.params_type, values)
@@ -170,15 +181,20 @@ class ControllerNode(NanoposNode):
         stable, pole = check_closed_loop(law, plant)
         if stable:
             return None
+        what, verb = self.changed_names(values, old)
+        imag = f" (±{abs(pole.imag):.3g}j rad/s)" if abs(pole.imag) > 0 else ""
+        return (f"{what} {verb} the loop on {values['plant_preset']} unstable: closed-loop pole at "
+                f"{pole.real:+.3g} rad/s{imag}")
+
+    def changed_names(self, values: Mapping[str, Any], old: Mapping[str, Any] | None) -> tuple[str, str]:
+        """("integral_gain 9e+12", "makes") for the law parameters that differ from `old`."""
         names = [f.name for f in dataclasses.fields(self.binding.params_type)] + [s.name for s in
                                                                                    self.binding.extra_specs]
         changed = [n for n in names if old is not None and old.get(n) != values[n]]
         what = (", ".join(f"{n} {values[n]:g}" if isinstance(values[n], float) else f"{n} {values[n]}"
                           for n in changed) if changed else "these parameters")
         verb = "makes" if len(changed) <= 1 and changed else "make"
-        imag = f" (±{abs(pole.imag):.3g}j rad/s)" if abs(pole.imag) > 0 else ""
-        return (f"{what} {verb} the loop on {values['plant_preset']} unstable: closed-loop pole at "
-                f"{pole.real:+.3g} rad/s{imag}")
+        return what, verb
 
     def validate_parameters(self, values: Mapping[str, Any]) -> None:
         self._check(values, self._applied)
@@ -312,6 +328,7 @@ class ControllerNode(NanoposNode):
                                                       frames.as_float_array(ff),
                                                       frames.as_float_array([v / gain for v in u])))
         self._frame_u = []
+        self.on_frame(self._frame_k0, len(u))
 
     def run_distributed(self, executor: SingleThreadedExecutor) -> int:
         if not self._push_requirements_blocking(executor):

@@ -1,0 +1,270 @@
+"""Plug-in repetitive control (RC) node, thesis §4.3.1 (4.5)–(4.10), around a PI (§4.3.2) or DI law.
+
+    nanopos run nanopos_bringup loop --ros-args -p nodes:="[stage, trajectory, rc_controller]" \\
+        -p preset:=table_4_1 -p sample_rate_hz:=100000.0 -p frequency_hz:=25.0 -p reference_period_s:=0.04
+
+The kernel `nanopos_control.laws.repetitive.RepetitiveControl` adds p = Γē (4.6) to the error of
+the inner damping-tracking law (4.7). `inner` (read-only) picks that law:
+  pi (default)  the modified PI of (4.15)–(4.17) with Table 4.2 (k_p = 1 V/µm, k_i = 8.33e3 V µm⁻¹ s⁻¹,
+                ω_c = 2π·737) and the RC block of Table 4.3 (Q 6th order at 2 kHz, W_T 6th order,
+                k_T = 0.45, ω_T = 2π·580), τ_δ = 3.07709e-4 s (Table 4.4 at 25 Hz), τ_p = 0.04 s;
+  di            DI (3.44) with k_i = 6e9 V m⁻¹ s⁻¹, ω_c = 2π·737 and Q = W_T at 300 Hz, k_T = 0.3 —
+                a choice (the thesis tunes RC for PI only) that meets (4.9) on table_4_1: DI's T̄
+                resonates near 700 Hz, where Table 4.3's Q ≈ 1 gives ‖Q − T̄R‖∞ = 1.12.
+On the Table 4.1 stage (plant_preset table_4_1, 100 kHz).
+
+The reference period. The internal model repeats with τ̃_p = reference_period_s − delay_advance_s,
+so reference_period_s must equal the trajectory's period (1/frequency_hz of the trajectory node).
+Keep them consistent by setting both, in one params file (`/**: frequency_hz: 25.0` beside
+`/rc_controller: reference_period_s: 0.04`) or one command; or set `follow_trajectory` to the
+trajectory node's name (e.g. /trajectory): the node then watches that node's /parameter_events and
+sets reference_period_s = 1/frequency_hz whenever frequency_hz changes there (validated like a
+user's change, so a period over max_period_s is rejected and shown on /diagnostics). The two
+changes land at frame boundaries a few frames apart; the delay line keeps its history and the
+internal model re-fills with the new period within one period. At start-up both are as configured.
+
+Parameters (`nanopos param describe /rc_controller`):
+  reference_period_s  τ_p (4.5); a change calls `set_period`, which re-sizes the delay line inside
+                      the buffer; a period over max_period_s is rejected naming both
+  delay_advance_s     τ_δ of τ̃_p = τ_p − τ_δ (Table 4.4)
+  q_order, q_cutoff_hz, wt_order, wt_cutoff_hz, wt_gain   Q, W_T, k_T (Table 4.3), live
+  max_period_s, delay_filter, delay_filter_order, inner   read-only (structural: buffer and interpolator)
+  the inner law's gains (pi: proportional_gain, integral_gain, filter_cutoff_hz, filter_order,
+  reference_filter; di: integral_gain, filter_cutoff_hz), live; the filter is set on the stage
+  follow_trajectory   "" (off) or the trajectory node whose frequency_hz sets reference_period_s
+  and those of `ControllerNode` (axis, plant_preset, sample_rate_hz, frame_size, check_stability,
+  stage_node).
+Validation (with check_stability): the inner loop on plant_preset must be stable (the pole is
+named) and the RC block must meet the nominal small-gain condition (4.9) ‖Q − T̄R‖∞ < 1 with T̄ of
+that loop — sufficient, not necessary, so it is conservative; the old values stay on a rejection.
+Topics: /<axis>/actuation; distributed mode also /<axis>/reference and the lockstep topics.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.parameter import Parameter
+
+from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
+from nanopos_control.laws.fractional_delay import DELAY_FILTERS
+from nanopos_control.laws.proportional_integral import TABLE_4_2, ProportionalIntegral, ProportionalIntegralParams
+from nanopos_control.laws.repetitive import RepetitiveControl, RepetitiveParams
+from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
+from nanopos_plant.models.presets import StagePreset
+from nanopos_plant.models.samples import ReferenceSample, StageSample
+from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, ParameterSpec, params_from_values, specs_from_dataclass
+
+INNER_LAWS = ("pi", "di")
+TABLE_4_4_TAU_DELTA_25HZ = 3.07709e-4  # τ_δ, s, Table 4.4 at f_p = 25 Hz (thesis tuning, an input)
+
+
+@dataclass(frozen=True)
+class RepetitiveSettings:
+    """The RC block's parameters as the node names them (reference_period_s is RepetitiveParams.period_s)."""
+
+    reference_period_s: float = 0.04  # τ_p, s (4.5): 25 Hz, the first RC rows of Table 4.5
+    delay_advance_s: float = TABLE_4_4_TAU_DELTA_25HZ  # τ_δ (Table 4.4)
+    q_order: int = 6  # §4.4.2
+    q_cutoff_hz: float = 2000.0  # Table 4.3
+    wt_order: int = 6  # §4.4.2
+    wt_cutoff_hz: float = 580.0  # Table 4.3
+    wt_gain: float = 0.45  # k_T, Table 4.3
+    max_period_s: float = 0.05  # delay buffer, s (structural)
+    delay_filter: str = "lagrange"
+    delay_filter_order: int = 3
+
+    def repetitive_params(self) -> RepetitiveParams:
+        """The kernel's params (validated), with a reason that names reference_period_s."""
+        if math.isfinite(self.reference_period_s) and self.reference_period_s > self.max_period_s:
+            raise ValueError(
+                f"reference_period_s {self.reference_period_s:g} s exceeds max_period_s {self.max_period_s:g} s: "
+                f"the delay line cannot hold one period (max_period_s is read-only: restart the node with a "
+                f"larger one)")
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "reference_period_s"}
+        return RepetitiveParams(period_s=self.reference_period_s, **fields).validated()
+
+
+@dataclass(frozen=True)
+class RepetitiveLoopParams:
+    """Parameters of the RC block and of its inner law."""
+
+    repetitive: RepetitiveParams
+    inner: Any  # ProportionalIntegralParams | DampingIntegralParams
+
+
+class RepetitiveLoop:
+    """RepetitiveControl around its inner law, with the node's combined params.
+
+    `set_params` applies a new period through `RepetitiveControl.set_period` (the delay line keeps
+    its history) and the other RC parameters through `set_params`; the inner law's new gains are
+    applied in place (state kept) and the RC block re-reads its reference prefilter.
+    """
+
+    def __init__(self, params: RepetitiveLoopParams, sample_rate_hz: float) -> None:
+        inner_type = ProportionalIntegral if isinstance(params.inner, ProportionalIntegralParams) else DampingIntegral
+        self.inner: Any = inner_type(params.inner, sample_rate_hz)
+        self.rc = RepetitiveControl(params.repetitive, sample_rate_hz, self.inner)
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.measurement_channels = self.rc.measurement_channels
+        self._params = params
+
+    @property
+    def params(self) -> RepetitiveLoopParams:
+        return self._params
+
+    def set_params(self, new: RepetitiveLoopParams) -> None:
+        old = self._params
+        if new.inner != old.inner:
+            self.inner.set_params(new.inner)
+            self.rc.refresh_inner()
+        rc_old, rc_new = old.repetitive, new.repetitive
+        if (rc_new.period_s, rc_new.delay_advance_s) != (rc_old.period_s, rc_old.delay_advance_s):
+            self.rc.set_period(rc_new.period_s, rc_new.delay_advance_s)  # re-sizes the delay line (4.6)
+        if rc_new != self.rc.params:
+            self.rc.set_params(rc_new)
+        self._params = new
+
+    def stage_requirements(self) -> dict[str, Any]:
+        return self.rc.stage_requirements()
+
+    def reset(self) -> None:
+        self.rc.reset()
+
+    def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
+        return self.rc.step(reference, measurement)
+
+    @property
+    def delay_samples(self) -> float:
+        return self.rc.delay_samples
+
+
+RC_DOCS: dict[str, tuple[str, str, float | None, float | None]] = {
+    "reference_period_s": positive("period tau_p of the reference (4.5); must equal the trajectory's "
+                                   "1/frequency_hz; a change re-sizes the delay line", "s", 1e3),
+    "delay_advance_s": ("tau_delta of the modified delay tau_p - tau_delta (4.6), Table 4.4", "s", 0.0, 1e3),
+    "q_order": ("order of the unity-gain Butterworth Q (§4.4.2)", "", 1, 12),
+    "q_cutoff_hz": positive("cut-off omega_Q/2pi of Q (Table 4.3)", "Hz", 1e6),
+    "wt_order": ("order of the Butterworth W_T (§4.4.2), <= q_order", "", 1, 12),
+    "wt_cutoff_hz": positive("cut-off omega_T/2pi of W_T (Table 4.3)", "Hz", 1e6),
+    "wt_gain": positive("k_T: W_T(0) = 1/k_T, R = W_T^-1 Q (4.10), Table 4.3", "-", 100.0),
+    "max_period_s": positive("longest tau_p the delay buffer holds (structural)", "s", 100.0),
+    "delay_filter": (f"fractional-delay realisation: {' | '.join(DELAY_FILTERS)}", "", None, None),
+    "delay_filter_order": ("order of the fractional-delay interpolator", "", 1, 20),
+}
+RC_READ_ONLY = ("max_period_s", "delay_filter", "delay_filter_order")
+PI_DOCS: dict[str, tuple[str, str, float | None, float | None]] = {
+    "proportional_gain": ("inner PI: proportional gain k_p (4.15)", "V/m", 0.0, 1e12),
+    "integral_gain": positive("inner PI: integral gain k_i (4.15)", "V/(m s)", 1e15),
+    "filter_cutoff_hz": positive("inner PI: cut-off of the stage's W_a = W_r (4.16)", "Hz", 1e6),
+    "filter_order": ("inner PI: Butterworth order of W_a = W_r (4.16)", "", 1, 8),
+    "reference_filter": ("inner PI: e = W_a r - y_m (4.7)", "", None, None),
+}
+DI_DOCS: dict[str, tuple[str, str, float | None, float | None]] = {
+    "integral_gain": positive("inner DI: integral gain k_i (3.44)", "V/(m s)", 1e15),
+    "filter_cutoff_hz": positive("inner DI: cut-off of the stage's W_r = W_a (3.45)", "Hz", 1e6),
+}
+DI_DEFAULT = DampingIntegralParams(integral_gain=6.0e9, filter_cutoff_hz=737.0)
+DI_RC_DEFAULT = RepetitiveSettings(q_cutoff_hz=300.0, wt_cutoff_hz=300.0, wt_gain=0.3)
+INNER_TYPES: dict[str, type] = {"pi": ProportionalIntegralParams, "di": DampingIntegralParams}
+
+
+def _binding(inner: str) -> LawBinding:
+    docs, defaults, rc_defaults = (PI_DOCS, TABLE_4_2, RepetitiveSettings()) if inner == "pi" else (
+        DI_DOCS, DI_DEFAULT, DI_RC_DEFAULT)
+
+    def rc_defaults_for(preset: StagePreset) -> RepetitiveSettings:
+        return rc_defaults
+
+    return LawBinding(
+        law_type=RepetitiveLoop,
+        params_type=RepetitiveSettings,
+        docs=RC_DOCS,
+        defaults=rc_defaults_for,
+        plant_preset="table_4_1",
+        read_only=RC_READ_ONLY,
+        extra_specs=tuple(specs_from_dataclass(INNER_TYPES[inner], docs, defaults)) + (
+            ParameterSpec("follow_trajectory", "", "trajectory node whose frequency_hz changes set "
+                          "reference_period_s = 1/frequency_hz (e.g. /trajectory); empty: off"),),
+    )
+
+
+BINDINGS = {name: _binding(name) for name in INNER_LAWS}
+
+
+class RepetitiveControllerNode(ControllerNode):
+    """RC around PI or DI (see the module docstring)."""
+
+    binding = BINDINGS["pi"]
+    default_name = "rc_controller"
+
+    def choose_binding(self) -> None:
+        self.declare_specs([ParameterSpec("inner", "pi", "inner damping-tracking law the RC block plugs into "
+                                          "(4.7)", read_only=True, choices=INNER_LAWS)])
+        inner = str(self.get_parameter("inner").value)
+        if inner not in BINDINGS:
+            raise ValueError(f"inner must be one of {', '.join(INNER_LAWS)}, got {inner!r}")
+        self.binding = BINDINGS[inner]
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 10)
+        self.get_logger().info(f"RC around {self._applied['inner']}: period {self._applied['reference_period_s']:g} s, "
+                               f"delay line {self.law.delay_samples:.3f} samples")
+
+    # -- parameters -------------------------------------------------------------------------------
+    def _params(self, values: Mapping[str, Any]) -> RepetitiveLoopParams:
+        settings = params_from_values(RepetitiveSettings, values)
+        inner = params_from_values(INNER_TYPES[str(values["inner"])], values)
+        return RepetitiveLoopParams(settings.repetitive_params(), inner)
+
+    def _instability(self, law: Any, values: Mapping[str, Any], old: Mapping[str, Any] | None) -> str | None:
+        from nanopos_control.analysis import check_closed_loop, close_loop
+        from nanopos_control.analysis_ch4 import criterion_4_9, rc_frequency_data
+
+        plant = str(values["plant_preset"])
+        what, verb = self.changed_names(values, old)
+        stable, pole = check_closed_loop(law.inner, plant)
+        if not stable:
+            imag = f" (±{abs(pole.imag):.3g}j rad/s)" if abs(pole.imag) > 0 else ""
+            return (f"{what} {verb} the inner {values['inner']} loop on {plant} unstable: closed-loop pole at "
+                    f"{pole.real:+.3g} rad/s{imag}")
+        norm = criterion_4_9(rc_frequency_data(law.rc.params, close_loop(law.inner, plant)))
+        if not norm < 1.0:
+            return (f"{what} {verb} the RC loop on {plant} fail the stability condition (4.9): "
+                    f"||Q - T R||_inf = {norm:.3g} >= 1")
+        return None
+
+    def apply_parameters(self, values: Mapping[str, Any]) -> None:
+        period_changed = values["reference_period_s"] != self._applied["reference_period_s"]
+        super().apply_parameters(values)
+        if period_changed:
+            self.get_logger().info(f"reference period {values['reference_period_s']:g} s: delay line "
+                                   f"{self.law.delay_samples:.3f} samples")
+
+    # -- following the trajectory's frequency -------------------------------------------------------
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        followed = str(self._applied["follow_trajectory"])
+        if not followed or event.node != "/" + followed.lstrip("/"):
+            return
+        for parameter in (*event.new_parameters, *event.changed_parameters):
+            if parameter.name != "frequency_hz":
+                continue
+            frequency = float(parameter.value.double_value)
+            if not frequency > 0:
+                self.set_status(STATUS_WARN, f"{followed} frequency_hz {frequency:g}: no period to follow")
+                continue
+            result = self.set_parameters([Parameter("reference_period_s", value=1.0 / frequency)])[0]
+            if result.successful:
+                self.set_status(STATUS_OK, f"following {followed}: reference_period_s {1.0 / frequency:g} s")
+            else:
+                self.get_logger().warning(f"{followed} frequency_hz {frequency:g}: {result.reason}")
+                self.set_status(STATUS_WARN, f"cannot follow {followed} frequency_hz {frequency:g}: {result.reason}")
+
+
+NODE_CLASS = RepetitiveControllerNode
+main = RepetitiveControllerNode.main
