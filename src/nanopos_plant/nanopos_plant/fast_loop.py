@@ -9,7 +9,11 @@ whole frame, in one numba function.
   input/output disturbances are pure functions of k and are evaluated for the frame beforehand;
 - the trajectory frame comes from `trajectory.frame(k0, n)` as on the Python path;
 - every feed-forward and feedback law is a LinearControlLaw whose `step` is the base's
-  (x_{k+1} = A x_k + B [r, y], u = C x_k + D [r, y] with `discrete_matrices()`).
+  (x_{k+1} = A x_k + B [r, y], u = C x_k + D [r, y] with `discrete_matrices()`), or a port
+  whose `step` is such a law's bound step.
+
+A stage wrapper (e.g. a node's guarded stage) is stepped only through its `fused_stage()` hook,
+see `fused_stage`; without the hook the wrapper keeps the Python path.
 
 Anything else (PI² anti-windup, RC delay line, MRAC, Preisach, creep, a hand-written law) makes
 `unsupported_reason` name the element and the loop runs the Python per-sample path. Both paths
@@ -249,23 +253,53 @@ def _linear_law_base(law: Any) -> type | None:
     return None
 
 
+def linear_target(law: Any) -> Any:
+    """The LinearControlLaw that `law` steps: the law itself, or — for a port whose `step` is the
+    bound base step of a LinearControlLaw (e.g. a node's law port) — that law; None otherwise."""
+    if _linear_law_base(law) is not None:
+        return law
+    step = getattr(law, "step", None)
+    target = getattr(step, "__self__", None)
+    if target is None or target is law:
+        return None
+    base = _linear_law_base(target)
+    if base is None or getattr(step, "__func__", None) is not getattr(base, "step", False):
+        return None
+    return target
+
+
 def law_unsupported_reason(law: Any) -> str | None:
-    """Why `law` has no compiled form (None when it has one: a LinearControlLaw with the base step)."""
-    if _linear_law_base(law) is None:
+    """Why `law` has no compiled form (None when it has one: a LinearControlLaw with the base step,
+    or a port that steps one)."""
+    target = linear_target(law)
+    if target is None:
         return f"{type(law).__name__} is not a LinearControlLaw stepped by its discrete matrices"
-    if not isinstance(getattr(law, "_state", None), np.ndarray):
-        return f"{type(law).__name__} has no discrete state vector"
-    unknown = [c for c in law.measurement_channels if c not in _CHANNEL_INDEX]
+    if not isinstance(getattr(target, "_state", None), np.ndarray):
+        return f"{type(target).__name__} has no discrete state vector"
+    unknown = [c for c in target.measurement_channels if c not in _CHANNEL_INDEX]
     if unknown:
-        return f"{type(law).__name__} reads unknown channel(s) {unknown}"
+        return f"{type(target).__name__} reads unknown channel(s) {unknown}"
     return None
+
+
+def fused_stage(stage: Any) -> SimulatedStage | None:
+    """The SimulatedStage a compiled frame may step for the loop's `stage`: the stage itself, or
+    what a wrapper's `fused_stage()` hook returns (a wrapper returns None while its `advance` does
+    more than pass the command through, e.g. in a safe state; after a compiled frame its optional
+    `fused_frame_done(u_dac_last)` is called). Any other wrapper keeps the Python path."""
+    if type(stage) is SimulatedStage:
+        return stage
+    hook = getattr(stage, "fused_stage", None)
+    inner = hook() if callable(hook) else None
+    return inner if type(inner) is SimulatedStage else None
 
 
 def unsupported_reason(loop: ClosedLoop) -> str | None:
     """None if every element of `loop` has a compiled form, else what has none."""
-    stage = loop.stage
-    if type(stage) is not SimulatedStage:
-        return f"stage {type(stage).__name__} is not a SimulatedStage"
+    stage = fused_stage(loop.stage)
+    if stage is None:
+        return (f"stage {type(loop.stage).__name__} is neither a SimulatedStage nor a wrapper whose "
+                "fused_stage() gives one now")
     for nl in stage.kernel_view().nonlinearities:
         if type(nl) is not ColemanHodgdon:
             return f"input non-linearity {type(nl).__name__} has no compiled form (only Coleman-Hodgdon)"
@@ -373,14 +407,16 @@ class FusedRunner:
         touched — when an element of the loop has no compiled form (`unsupported_reason`)."""
         from nanopos_plant.loop import LoopFrame
 
-        stage = loop.stage
-        if type(stage) is not SimulatedStage:
+        stage = fused_stage(loop.stage)
+        if stage is None:
             return None
         view = stage.kernel_view()
         if any(type(nl) is not ColemanHodgdon for nl in view.nonlinearities):
             return None
         chs: tuple[ColemanHodgdon, ...] = view.nonlinearities  # type: ignore[assignment]
-        laws = loop.feedforward + loop.feedback
+        laws = [linear_target(law) for law in loop.feedforward + loop.feedback]
+        if any(law is None for law in laws):
+            return None
         lp = _law_plan(laws, self._laws)
         if lp is None:
             return None
@@ -431,6 +467,9 @@ class FusedRunner:
         last = StageSample(float(out[4, -1]), float(out[6, -1]), float(out[7, -1]), float(out[8, -1]),
                            float(out[3, -1]), float(out[5, -1]))
         stage.kernel_commit(n, bool(flags[1]), int(counts[3]), last)
+        done = getattr(loop.stage, "fused_frame_done", None) if loop.stage is not stage else None
+        if callable(done):
+            done(float(out[2, -1]))
         return LoopFrame(
             k0=k0, t=(k0 + np.arange(n)) / stage.sample_rate_hz, r=r_arr, rdot=v_arr, rddot=a_arr,
             u_ff=out[0], u=out[1], u_dac=out[2], applied_voltage=out[3], displacement=out[4],

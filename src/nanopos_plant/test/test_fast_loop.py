@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from functools import partial
 
 import control
 import numpy as np
@@ -119,8 +120,7 @@ def _run_with_changes(loop: ClosedLoop, n_frames: int) -> LoopFrame:
     frames = []
     for i in range(n_frames):
         if i == 10:  # a gain change and a filter change at a frame boundary (schedule)
-            di = loop.feedback[0]
-            loop.schedule(lambda di=di: di.set_params(DampingIntegralParams(4e4 / UM, 2150.0)))
+            loop.schedule(partial(loop.feedback[0].set_params, DampingIntegralParams(4e4 / UM, 2150.0)))
             loop.schedule(lambda: loop.stage.set_filter(2, 3000.0, which="reconstruction"))
         frames.append(loop.run_frame())
     return LoopFrame.concatenate(frames)
@@ -230,3 +230,58 @@ def test_coleman_hodgdon_kernel_state_round_trip() -> None:
     bound, decay, c, gain = model.kernel_constants()
     p = model.params
     assert (bound, decay, c, gain) == (p.b / p.a, p.a, p.c, p.gain)
+
+
+class Port:
+    """A node-style law port: `step`/`reset` bound to the current law (swappable)."""
+
+    def __init__(self, law: LinearControlLaw) -> None:
+        self.law, self.step, self.reset = law, law.step, law.reset
+        self.sample_rate_hz, self.measurement_channels = law.sample_rate_hz, law.measurement_channels
+
+
+class Guard:
+    """A stage wrapper whose advance may hold the command; `fused_stage()` offers the stage only
+    while it passes commands through, and `fused_frame_done` gets the last DAC command."""
+
+    def __init__(self, stage: SimulatedStage, hook: bool) -> None:
+        self.kernel, self.hold, self.last = stage, False, 0.0
+        self.measure, self.counters, self.sample_rate_hz = stage.measure, stage.counters, stage.sample_rate_hz
+        self.apply_requirements = stage.apply_requirements
+        if hook:
+            self.fused_stage = lambda: None if self.hold else self.kernel
+            self.fused_frame_done = lambda u: setattr(self, "last", u)
+
+    @property
+    def k(self) -> int:
+        return self.kernel.k
+
+    def advance(self, u: float) -> None:
+        if not self.hold:
+            self.last = u
+        self.kernel.advance(self.last)
+
+    def reset(self) -> None:
+        self.kernel.reset()
+
+
+@pytest.mark.parametrize("hook", [True, False])
+def test_ports_and_hooked_stage_wrappers_run_fused_with_the_same_numbers(hook: bool) -> None:
+    def build(compiled: bool) -> ClosedLoop:
+        stage = _stage()
+        law = DampingIntegral(DampingIntegralParams(6.68e4 / UM, 2150.0), FS)
+        return ClosedLoop(Guard(stage, hook), ModifiedTriangle(1.3 * UM, 100.0, FS),  # type: ignore[arg-type]
+                          feedback=[Port(law)], frame_size=100, compiled=compiled)
+
+    fused, python = build(True), build(False)
+    frames, expected = [], []
+    for i in range(12):
+        if i == 6:  # the wrapper starts holding its command: no compiled form while it does
+            fused.stage.hold = python.stage.hold = True  # type: ignore[attr-defined]
+        frames.append(fused.run_frame())
+        expected.append(python.run_frame())
+        assert fused.last_frame_compiled == (hook and i < 6)
+    _assert_same(LoopFrame.concatenate(frames), LoopFrame.concatenate(expected))
+    assert fused.stage.last == pytest.approx(python.stage.last, rel=1e-12)  # type: ignore[attr-defined]  # rounding
+    if not hook:
+        assert "Guard" in (fused.compiled_unsupported_reason() or "")
