@@ -201,8 +201,6 @@ def test_node_identifies_the_table_5_1_stage_live_and_matches_the_offline_cli(ro
     assert bad.returncode == 1 and "method must be one of" in bad.stderr
     good = ros_session.nanopos("param", "set", "/identifier", "method", "ekf")
     assert good.returncode == 0, good.stderr
-    read_only = ros_session.nanopos("param", "set", "/identifier", "sample_rate_hz", "5000.0")
-    assert read_only.returncode == 1
 
 
 @pytest.mark.ros

@@ -342,6 +342,11 @@ class FrameIdentifier:
                 done.append(f"{new.method} tuning changed, state kept")
         return done
 
+    def warm_up(self) -> None:
+        """Run a throw-away copy on a few zero samples, so that the compiled kernels are loaded (or
+        compiled) before the first real frame arrives rather than while it waits."""
+        FrameIdentifier(self.config).process(0, np.zeros(8), np.zeros(8))
+
     # -- frames ----------------------------------------------------------------------------------
     def process(self, first_sample: int, u: ArrayLike, y: ArrayLike,
                 sample_rate_hz: float | None = None) -> FrameEstimate | None:

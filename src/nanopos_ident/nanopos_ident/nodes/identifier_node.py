@@ -41,10 +41,11 @@ Parameters (`nanopos param describe /identifier` lists units and ranges):
 Defaults are the §5.4.3 tunings in SI units, those of `nanopos ident` / `offline.identify`.
 Changes are validated as a whole and applied at the next frame boundary.
 
-Composition: `NODE_CLASS` lets the loop container create it beside the stage (nodes:="[stage,
-trajectory, di_controller, identifier]"); it is not part of the sample cycle — the container's
-executor delivers the measurement frames to its subscription between frames, as to any observer.
-Run standalone beside a composed loop is the documented way (it then takes its own core).
+Composition: `NODE_CLASS` lets the loop container create it in its own process (nodes:="[stage,
+trajectory, identifier]"). It is not part of the sample cycle: the container's executor delivers
+the measurement frames to its subscription between frames, like any observer's, so its compute
+time adds to the container's. Run standalone beside a composed loop (its own process and core) it
+receives the same frames over DDS; that is the recommended way for the slower laws.
 """
 from __future__ import annotations
 
@@ -150,6 +151,7 @@ class IdentifierNode(NanoposNode):
         self.axis = str(values["axis"])
         self.sample_rate_hz = float(values["sample_rate_hz"])
         self.identifier = FrameIdentifier(config_from_values(values))
+        self.identifier.warm_up()
         self._frames_since_publish = 0
         self._measurements: OrderedDict[int, frames.MeasurementArrays] = OrderedDict()
         self._actuations: OrderedDict[int, frames.ActuationArrays] = OrderedDict()
@@ -173,6 +175,7 @@ class IdentifierNode(NanoposNode):
         config = config_from_values(values)
         for line in self.identifier.reconfigure(config):
             self.get_logger().info(line)
+        self.identifier.warm_up()
         if values["input_point"] != self.values["input_point"]:
             self._measurements.clear()
             self._actuations.clear()
