@@ -1,0 +1,231 @@
+"""Indirect model reference adaptive control (MRAC) node, thesis chapter 6 (§6.4, Appendix E.1).
+
+    nanopos run nanopos_bringup loop --ros-args -p nodes:="[stage, trajectory, mrac_controller]" \\
+        -p preset:=table_6_1_payload -p sample_rate_hz:=40000.0 -p frequency_hz:=50.0 \\
+        -p amplitude_m:=3e-6 -p linear_fraction:=1.0
+
+The kernel `nanopos_ident.laws.mrac.ModelReferenceAdaptiveControl` runs the MRC law (E.1) on the
+integrator-augmented plant (6.3) with θ̄_c mapped from the estimate θ_p = (b0, a1, a0) of (6.1),
+which the integral adaptive law (D.5)–(D.6) updates from the pre-filtered regressor (6.6). The node
+calls `update_controller()` at every frame boundary (after the frame's last sample; the law also
+maps θ_p → θ̄_c every `controller_update_samples` samples inside the frame) and publishes what it
+returns. With `adaptive` false the law is the fixed-parameter MRC at theta0.
+
+Defaults: Table 6.2 (ω_c = 2π·1100, ω_m = ω_l = 2π·900) and §6.4.2 (κ_f = 2, α_0 = 0.001,
+Γ = diag(5e6, 5e1, 5e7) in the thesis' µm units, pre-filter (6.6) at f_r = 50 Hz) on the Table 6.1
+stage at 40 kHz (plant_preset table_6_1_payload). theta0 is the first mode of the plant preset, or,
+for a `*_payload` preset, of its `*_no_payload` twin (§6.5.2: the adaptive law starts from the
+no-payload values); the projection box defaults to `default_bounds(theta0)` at start-up.
+
+Topics (axis namespace):
+  publishes  /<axis>/estimates  nanopos_msgs/ParameterEstimates, method "mrac", every frame (for its
+                                last sample): b0, a1, a0, f0_hz, zeta, dc_gain in m/(s^2 V), 1/s, 1/s^2,
+                                Hz, -, m/V; covariance_diagonal the adaptive law's σ̂²T_s diag(R⁻¹) for
+                                (b0, a1, a0) and first-order propagation of those variances (cross terms
+                                are not available) for f0_hz, zeta, dc_gain (NaN while R is singular and
+                                in the fixed-parameter mode); status OK / WARN (an estimate projected to
+                                its bounds) / ERROR (an update rejected — non-finite, too stiff, blown
+                                up, failed map — the control law keeps its last good parameters), with
+                                the law's reason in status_message
+             /diagnostics       the same level and reason, with the counters (updates, rejected_updates,
+                                projected_samples, rejected_samples) and the θ_p in use
+             /<axis>/actuation  every frame; distributed mode also the lockstep topics
+Parameters (`nanopos param describe /mrac_controller`): theta0, filter_cutoff_hz,
+reference_model_cutoff_hz, observer_cutoff_hz (a change rebuilds and restarts the law),
+reference_frequency_hz, prefilter_order, band2_gain (the pre-filter), adaptive_gain_thesis,
+forgetting_factor, alpha0, bounds_lower, bounds_upper, adaptive, controller_update_samples,
+command_limit_v, max_estimate_rate (0 = off) — applied at the next frame boundary, the adaptive
+state kept — and those of `ControllerNode` (axis, plant_preset, sample_rate_hz, frame_size,
+check_stability: the law at theta0 closed around plant_preset must be stable, stage_node).
+The estimates lag the loop by one frame at most: those published for frame j are in use from the
+last automatic map inside frame j or from the boundary after it.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
+from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl, MracParams, MracStatus, default_bounds
+from nanopos_ident.laws.projection import ParameterBounds
+from nanopos_ident.laws.regressor import derived_parameters, theta_from_model
+from nanopos_msgs.msg import ParameterEstimates
+from nanopos_plant.models.presets import StagePreset, get_preset, preset_names
+from nanopos_plant.nodes import frames, topics
+from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, params_from_values
+
+ESTIMATES = "estimates"
+ESTIMATE_NAMES = ("b0", "a1", "a0", "f0_hz", "zeta", "dc_gain")
+ESTIMATE_UNITS = ("m/(s^2 V)", "1/s", "1/s^2", "Hz", "-", "m/V")
+_LEVELS = {"ok": (STATUS_OK, ParameterEstimates.STATUS_OK), "warn": (STATUS_WARN, ParameterEstimates.STATUS_WARN),
+           "error": (STATUS_ERROR, ParameterEstimates.STATUS_ERROR)}
+_THETA_UNITS = "[m/(s^2 V), 1/s, 1/s^2]"
+
+
+@dataclass(frozen=True)
+class MracSettings:
+    """MracParams as ROS parameters (flat; the bounds as two lists; 0 switches the rate guard off)."""
+
+    theta0: tuple[float, float, float]
+    bounds_lower: tuple[float, float, float]
+    bounds_upper: tuple[float, float, float]
+    filter_cutoff_hz: float = 1100.0  # Table 6.2
+    reference_model_cutoff_hz: float = 900.0  # Table 6.2
+    observer_cutoff_hz: float = 900.0  # Table 6.2
+    reference_frequency_hz: float = 50.0  # (6.6), §6.5.2
+    adaptive_gain_thesis: tuple[float, float, float] = (5e6, 5e1, 5e7)  # §6.4.2
+    forgetting_factor: float = 2.0  # §6.4.2
+    alpha0: float = 1e-3  # §6.4.2
+    prefilter_order: int = 3
+    band2_gain: float = 0.01  # (6.6)
+    adaptive: bool = True
+    controller_update_samples: int = 40
+    command_limit_v: float = 1e3
+    max_estimate_rate: float = 0.0  # 1/s; 0 = off (MracParams: inf)
+
+    def mrac_params(self) -> MracParams:
+        """The kernel's params (validated: ValueError names the field and the equation)."""
+        for name in ("theta0", "bounds_lower", "bounds_upper", "adaptive_gain_thesis"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"{name} must hold 3 values {_THETA_UNITS} (b0, a1, a0) (6.1), got "
+                                 f"{list(getattr(self, name))}")
+        if self.max_estimate_rate < 0:
+            raise ValueError(f"max_estimate_rate must be >= 0 1/s (0: off), got {self.max_estimate_rate}")
+        bounds = ParameterBounds(tuple(float(v) for v in self.bounds_lower),  # type: ignore[arg-type]
+                                 tuple(float(v) for v in self.bounds_upper)).validated()  # type: ignore[arg-type]
+        theta0 = tuple(float(v) for v in self.theta0)
+        if not all(lo <= t <= hi for lo, t, hi in zip(bounds.lower, theta0, bounds.upper, strict=True)):
+            raise ValueError(f"theta0 {list(theta0)} lies outside the bounds [{list(bounds.lower)}, "
+                             f"{list(bounds.upper)}] of the projection (D.5)")
+        return MracParams(
+            theta0=theta0,  # type: ignore[arg-type]
+            filter_cutoff_hz=float(self.filter_cutoff_hz),
+            reference_model_cutoff_hz=float(self.reference_model_cutoff_hz),
+            observer_cutoff_hz=float(self.observer_cutoff_hz),
+            reference_frequency_hz=float(self.reference_frequency_hz),
+            adaptive_gain_thesis=tuple(float(v) for v in self.adaptive_gain_thesis),  # type: ignore[arg-type]
+            forgetting_factor=float(self.forgetting_factor),
+            alpha0=float(self.alpha0),
+            prefilter_order=int(self.prefilter_order),
+            band2_gain=float(self.band2_gain),
+            bounds=bounds,
+            adaptive=bool(self.adaptive),
+            controller_update_samples=int(self.controller_update_samples),
+            command_limit_v=float(self.command_limit_v),
+            max_estimate_rate=float(self.max_estimate_rate) if self.max_estimate_rate > 0 else math.inf,
+        ).validated()
+
+
+def initial_theta(preset: StagePreset) -> tuple[float, float, float]:
+    """θ_p(0) (6.1): the first mode of the preset, of its no-payload twin for a `*_payload` preset (§6.5.2)."""
+    name = preset.name
+    if name.endswith("_payload") and not name.endswith("_no_payload"):
+        twin = name[: -len("_payload")] + "_no_payload"
+        if twin in preset_names():
+            preset = get_preset(twin)
+    mode = preset.model.modes[0]
+    b0, a1, a0 = (float(v) for v in theta_from_model(mode.gain, mode.damping, mode.natural_frequency))
+    return b0, a1, a0
+
+
+def _defaults(preset: StagePreset) -> MracSettings:
+    theta0 = initial_theta(preset)
+    box = default_bounds(theta0)
+    return MracSettings(theta0=theta0, bounds_lower=tuple(float(v) for v in box.lower),  # type: ignore[arg-type]
+                        bounds_upper=tuple(float(v) for v in box.upper))  # type: ignore[arg-type]
+
+
+BINDING = LawBinding(
+    law_type=ModelReferenceAdaptiveControl,
+    params_type=MracSettings,
+    docs={
+        "theta0": ("initial estimate / fixed-mode plant [b0, a1, a0] (6.1); a change restarts the law",
+                   _THETA_UNITS, None, None),
+        "bounds_lower": ("lower corner of the projection box of theta_p (D.5)", _THETA_UNITS, None, None),
+        "bounds_upper": ("upper corner of the projection box of theta_p (D.5)", _THETA_UNITS, None, None),
+        "filter_cutoff_hz": positive("omega_c/2pi of the stage's W_r = W_a (6.2), Table 6.2; restarts the law",
+                                     "Hz", 1e6),
+        "reference_model_cutoff_hz": positive("omega_m/2pi of W_m (E.4), Table 6.2; restarts the law", "Hz", 1e6),
+        "observer_cutoff_hz": positive("omega_l/2pi of Lambda (E.3), Table 6.2; restarts the law", "Hz", 1e6),
+        "reference_frequency_hz": positive("f_r, centre of W_2 of the pre-filter (6.6)", "Hz", 1e6),
+        "adaptive_gain_thesis": ("diag Gamma of (D.5) in the thesis' um units (§6.4.2)", "um-based", None, None),
+        "forgetting_factor": positive("kappa_f of (D.5), §6.4.2", "1/s", 1e6),
+        "alpha0": positive("alpha_0 of the normalisation (D.6), thesis' um units, §6.4.2", "-", 1e6),
+        "prefilter_order": ("Butterworth order of each band-pass of (6.6)", "", 1, 8),
+        "band2_gain": ("k_2 of the pre-filter (6.6)", "-", 0.0, 1e6),
+        "adaptive": ("adapt theta_p (false: fixed-parameter MRC at theta0)", "", None, None),
+        "controller_update_samples": ("map theta_p to the control law every N samples (E.5)-(E.6); 0: only at "
+                                      "frame boundaries", "samples", 0, 10**7),
+        "command_limit_v": positive("|u| beyond this means the loop diverged: restart from theta0", "V", 1e6),
+        "max_estimate_rate": ("relative change rate of theta_p counted as divergence; 0 = off", "1/s", 0.0, 1e9),
+    },
+    defaults=_defaults,
+    plant_preset="table_6_1_payload",
+)
+
+
+def derived_variances(theta: np.ndarray, variances: np.ndarray) -> tuple[float, float, float]:
+    """First-order propagation of var(b0, a1, a0) (no cross terms) to f0 = √a0/2π, ζ = a1/(2√a0), b0/a0."""
+    b0, a1, a0 = (float(v) for v in theta)
+    vb, va1, va0 = (float(v) for v in variances)
+    if not a0 > 0:
+        return math.nan, math.nan, math.nan
+    w0 = math.sqrt(a0)
+    df0 = 1.0 / (4.0 * math.pi * w0)  # ∂f0/∂a0
+    dz_a1, dz_a0 = 1.0 / (2.0 * w0), -a1 / (4.0 * a0 * w0)  # ∂ζ/∂a1, ∂ζ/∂a0
+    dk_b0, dk_a0 = 1.0 / a0, -b0 / a0**2  # ∂(b0/a0)/∂b0, ∂/∂a0
+    return df0**2 * va0, dz_a1**2 * va1 + dz_a0**2 * va0, dk_b0**2 * vb + dk_a0**2 * va0
+
+
+class MracControllerNode(ControllerNode):
+    """MRAC (see the module docstring)."""
+
+    binding = BINDING
+    default_name = "mrac_controller"
+
+    def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._estimates_pub = self.create_publisher(
+            ParameterEstimates, topics.axis_topic(self.axis, ESTIMATES), topics.frame_qos())
+        self.last_status = MracStatus()
+
+    def _params(self, values: Mapping[str, Any]) -> MracParams:
+        settings: MracSettings = params_from_values(MracSettings, values)
+        return settings.mrac_params()
+
+    def on_frame(self, first_sample: int, n: int) -> None:
+        law: ModelReferenceAdaptiveControl = self.port.law
+        status = law.update_controller()  # the frame boundary: θ_p → θ̄_c (E.5)–(E.6), the frame's status
+        self.last_status = status
+        theta = np.asarray(law.theta_p, dtype=float)
+        if law.params.adaptive:
+            var = np.asarray(law.estimator.covariance_diag, dtype=float)
+            var = np.where(np.isfinite(var), var, math.nan)
+        else:
+            var = np.full(3, math.nan)
+        derived = derived_parameters(theta)
+        values = [*theta.tolist(), derived["f0_hz"], derived["damping"], derived["dc_gain"]]
+        covariance = [*var.tolist(), *derived_variances(theta, var)]
+        level, msg_level = _LEVELS[status.level]
+        k_end = first_sample + n - 1
+        mode = "adaptive" if law.params.adaptive else "fixed-parameter MRC"
+        message = status.reason or f"MRAC {mode}: f0 {derived['f0_hz']:.4g} Hz"
+        msg = ParameterEstimates(sample=int(k_end), method="mrac", names=list(ESTIMATE_NAMES),
+                                 units=list(ESTIMATE_UNITS), status=msg_level, status_message=status.reason)
+        msg.header.stamp = frames.stamp(k_end, self.sample_rate_hz)
+        msg.values = frames.to_msg_array(values)
+        msg.covariance_diagonal = frames.to_msg_array(covariance)
+        self._estimates_pub.publish(msg)
+        in_use = law.controller_theta_p
+        self.set_status(level, message, {
+            "updates": status.updates, "rejected_updates": status.rejected_updates,
+            "projected_samples": status.projected_samples, "rejected_samples": status.rejected_samples,
+            "theta_p_in_use": "[" + ", ".join(f"{v:.6g}" for v in in_use) + "]", "sample": k_end})
+
+
+NODE_CLASS = MracControllerNode
+main = MracControllerNode.main
