@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,10 @@ def add_parser(subparsers: Any) -> None:
         "--json", action="store_true", help="one JSON document on stdout (progress on stderr)"
     )
     parser.set_defaults(func=run)
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def _say(line: str) -> None:
@@ -87,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
                 values = " ".join(f"{k}={v}" for k, v in item["values"].items())
                 print(f"  #{item['index']:<4} {item['key']} {values}{mark}")
         return 0
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, _terminate)  # a batch system's SIGTERM stops the sweep like Ctrl-C
     try:
         result = run_sweep(
             sweep,
@@ -102,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         _say(f"interrupted: finished points are cached in {out / 'points'}; run the same command to resume")
         raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if args.json:
         print(json.dumps(result.document()))
         return 0
