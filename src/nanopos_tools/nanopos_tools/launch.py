@@ -5,8 +5,8 @@ Supported subset of the ROS 2 YAML launch format (docs/launch.md lists it with e
 - `launch:` a list of actions;
 - `arg: {name, default, description}` — overridable on the command line as `name:=value`;
 - `let: {name, value}`;
-- `node: {pkg, exec, name, namespace, param, remap, ros_args, args, output}` where `param` is a list of
-  `{name, value}` and `{from: FILE}` entries;
+- `node: {pkg, exec, name, namespace, param, remap, ros_args, args, output, on_exit: shutdown}` where
+  `param` is a list of `{name, value}` and `{from: FILE}` entries;
 - `group: {scoped, push_ros_namespace (or push-ros-namespace), children}`; `include: {file, arg}`;
 - substitutions `$(var NAME)`, `$(env NAME [DEFAULT])`, `$(find-pkg-share PKG)`, `$(dirname)`;
 - `if:` / `unless:` on any action, with values true/false/1/0 after substitution.
@@ -43,6 +43,7 @@ class NodeAction:
     remappings: list[tuple[str, str]] = field(default_factory=list)
     ros_args: list[str] = field(default_factory=list)
     args: list[str] = field(default_factory=list)
+    shutdown_on_exit: bool = False  # `on_exit: shutdown`: when this node exits, stop the others
 
     @property
     def label(self) -> str:
@@ -64,9 +65,9 @@ class NodeAction:
             handle, path = tempfile.mkstemp(prefix=f"{self.name or self.executable}-", suffix=".yaml",
                                             dir=parameter_dir)
             with os.fdopen(handle, "w") as stream:
-                # Keyed by the node's full name: a container process (the composed loop) holds
-                # several nodes, and these values are this node's alone.
-                key = self.label if self.name else "/**"
+                # Keyed by the node's name (the executable's name when none is given): a container
+                # process (the composed loop) holds several nodes, and these values are this one's.
+                key = f"/**/{self.name or self.executable}"
                 yaml.safe_dump({key: {"ros__parameters": self.parameters}}, stream)
             ros += ["--params-file", path]
         ros += self.ros_args
@@ -249,4 +250,8 @@ def _node(body: dict[str, Any], context: LaunchContext, where: str) -> NodeActio
         node.remappings.append((str(_required(entry, "from", where)), str(_required(entry, "to", where))))
     node.ros_args = _split(body.get("ros_args"))
     node.args = _split(body.get("args"))
+    on_exit = body.get("on_exit")
+    if on_exit not in (None, "shutdown"):
+        raise LaunchError(f"{where}: on_exit supports only 'shutdown', got {on_exit!r}")
+    node.shutdown_on_exit = on_exit == "shutdown"
     return node

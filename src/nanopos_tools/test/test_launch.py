@@ -39,7 +39,7 @@ def test_nodes_names_namespaces_and_parameters(tmp_path):
     assert command[:4] == ["/bin/di_controller", "--ros-args", "-r", "__node:=di"]
     assert "__ns:=/y" in command
     written = yaml.safe_load(Path(command[-1]).read_text())
-    assert written == {"/y/di": {"ros__parameters": {"integral_gain": 5.5}}}
+    assert written == {"/**/di": {"ros__parameters": {"integral_gain": 5.5}}}
 
 
 def test_errors_name_the_problem(tmp_path):

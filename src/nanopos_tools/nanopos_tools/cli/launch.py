@@ -70,17 +70,20 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"{node.label}: package '{node.package}' not found") from error
         if not os.access(executable, os.X_OK):
             raise CliError(f"{node.label}: no executable '{node.executable}' in package '{node.package}'")
-        commands.append((node.label, node.command(executable, workdir)))
+        commands.append((node.label, node.command(executable, workdir), node.shutdown_on_exit))
     if args.print_only:
-        for label, command in commands:
+        for label, command, _ in commands:
             print(f"{label}: {' '.join(command)}")
         return 0
     processes = []
-    for label, command in commands:
+    watched = []
+    for label, command, shutdown_on_exit in commands:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                    stdin=subprocess.DEVNULL, start_new_session=True)
         threading.Thread(target=_pump, args=(process.stdout, label), daemon=True).start()
         processes.append((label, process))
+        if shutdown_on_exit:
+            watched.append(process)
         print(f"[launch] started {label} (pid {process.pid})", file=sys.stderr)
     stopping = False
 
@@ -92,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, stop)
     failed = 0
     while any(p.poll() is None for _, p in processes) and not stopping:
+        if any(p.poll() is not None for p in watched):
+            break  # a node with on_exit: shutdown ended: stop the rest
         time.sleep(0.1)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
         alive = [p for _, p in processes if p.poll() is None]
