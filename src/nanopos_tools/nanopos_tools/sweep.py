@@ -207,7 +207,10 @@ def run_sweep(
 
             info = client.scheduler_info()
             workers, address = len(info.get("workers", {})), str(info.get("address", scheduler or ""))
-            say(f"cluster {address}: {workers} workers")
+            say(
+                f"cluster {address}: {workers} workers"
+                + ("; waiting for workers to join" if not workers else "")
+            )
             run_id = uuid.uuid4().hex[:8]
             by_key: dict[str, Point] = {}
             for point in todo:
