@@ -47,3 +47,18 @@ def test_user_errors_are_one_line_with_exit_code_1(args, message):
     result = _nanopos(*args)
     assert result.returncode == 1
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_ident_json_validates_against_its_schema(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "cli_ident_test", Path(__file__).resolve().parents[1] / "src" / "nanopos_tools" / "test" / "test_cli_ident.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    bag = module.write_bag(tmp_path / "run")
+    result = _nanopos("ident", str(bag), "--method", "ekf", "--excitation", "prbs", "--json")
+    assert result.returncode == 0, result.stderr
+    document = json.loads(result.stdout)
+    jsonschema.validate(document, _schema("ident"))
+    assert document["final"]["f0_hz"]["unit"] == "Hz"
