@@ -122,3 +122,16 @@ def test_sinusoid_gives_odd_harmonics_only_fig_2_7() -> None:
     # (1e-8 relative from summing ~25k float steps; 1e-6 leaves margin)
     assert np.max(even) < 1e-6 * fundamental
     assert odd[0] > 1e-3 * fundamental  # a linear model would have no 3rd harmonic at all
+
+
+def test_a_table_2_1_row_on_another_stage_keeps_its_relative_shape():
+    # Moving a row to a stage of gain G0: the loop scales by G0/K, so eta/G0 - u (= d_u, 2.36) is unchanged.
+    from nanopos_plant.models.hysteresis import simulate, table_2_1_params
+
+    row = table_2_1_params("5um_5hz")
+    moved = row.on_stage(0.0358e-6)
+    u = 60.0 * np.sin(np.linspace(0.0, 4.0 * np.pi, 4001))
+    d_row = simulate(row, u) / row.gain - u
+    d_moved = simulate(moved, u) / moved.gain - u
+    assert moved.gain == 0.0358e-6 and moved.alpha == row.alpha
+    np.testing.assert_allclose(d_moved, d_row, rtol=1e-9, atol=1e-9 * np.max(np.abs(d_row)))

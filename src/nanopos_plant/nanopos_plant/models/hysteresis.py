@@ -102,6 +102,16 @@ class ColemanHodgdonParams:
         """The same hysteresis expressed against a stage whose linear gain is `linear_gain` (m/V)."""
         return replace(self, linear_gain=linear_gain).validated()
 
+    def on_stage(self, dc_gain: float) -> ColemanHodgdonParams:
+        """This loop moved to a stage of linear gain `dc_gain` (m/V): β and γ scale by dc_gain/K,
+        α stays (it acts on the voltage), so the loop keeps its shape against the voltage and its
+        mean slope becomes the stage's own gain — d_u (2.36) then has the relative size it had on
+        the stage it was identified on (2.1), (2.34). Use this to put a Table 2.1 row on another stage."""
+        if not (math.isfinite(dc_gain) and dc_gain > 0):
+            raise ValueError(f"dc_gain must be > 0 m/V (2.34), got {dc_gain!r}")
+        scale = dc_gain / self.gain
+        return replace(self, beta=self.beta * scale, gamma=self.gamma * scale, linear_gain=dc_gain).validated()
+
     @classmethod
     def from_thesis_units(
         cls, alpha: float, beta_um_per_v: float, gamma_um_per_v2: float, gain_um_per_v: float | None = None
