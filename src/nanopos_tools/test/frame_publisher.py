@@ -55,7 +55,8 @@ def main() -> int:
     time.sleep(0.3)  # let the matched readers finish their side of discovery
     config = SyntheticConfig(kind=args.kind, frame_size=args.frame_size)
     loop = SyntheticLoop(config)
-    counts = {f"/x/{k}": 0 for k in [*keys, *extras]}
+    counts = {f"/x/{k}": 0 for k in keys}
+    counts.update({"/x/estimates": 0, "/x/loop_statistics": 0} if extras else {})
     period = 1.0 / args.rate_hz
     start = time.monotonic()
     first = last = 0

@@ -36,6 +36,8 @@ Parameters of the bridge:
 """
 from __future__ import annotations
 
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -45,8 +47,12 @@ from typing import Any
 import foxglove
 from foxglove import Channel
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
+import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 from nanopos_msgs.msg import (
     ActuationFrame,
@@ -59,8 +65,9 @@ from nanopos_msgs.msg import (
 from nanopos_plant.nodes import topics
 from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, run_node
 from nanopos_tools.foxglove import channels as fc
+from nanopos_tools.foxglove.cdr import peek_frame
 from nanopos_tools.foxglove.ros_parameters import RosParameterMirror
-from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget
+from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget, selected_offsets, stride
 
 SPECS = [
     ParameterSpec("host", "127.0.0.1", "interface the WebSocket server listens on", read_only=True),
@@ -73,6 +80,7 @@ SPECS = [
     ParameterSpec("frame_depth", 10, "history depth of the frame subscriptions (keep last)", "messages", 1, 1000,
                   read_only=True),
 ]
+RECONCILE_PERIOD_S = 0.05
 FRAME_TYPES = {"reference": ReferenceFrame, "measurement": StageMeasurementFrame, "actuation": ActuationFrame}
 _FRAME_FIELDS = {"reference": ("position", "velocity"),
                  "measurement": ("displacement", "true_displacement", "force_voltage", "charge", "applied_voltage"),
@@ -129,14 +137,19 @@ class FoxgloveBridgeNode(NanoposNode):
         self._views: dict[str, View] = {}  # by Foxglove topic
         self._joiners: dict[str, LoopJoiner] = {}  # by axis
         self._last_k0: dict[str, int] = {}
+        self._peek: dict[str, bool | None] = {}  # per frame type: None until checked once
+        self.frames_skipped = 0
         self._fox_context = foxglove.Context()
         self.parameters = RosParameterMirror(self, float(self.values["parameter_timeout_s"]),
                                              self._publish_parameter_values)
         self.server = foxglove.start_server(
             name="nanopos", host=str(self.values["host"]), port=int(self.values["port"]),
             capabilities=[Capability.Parameters], server_listener=_Listener(self), context=self._fox_context)
-        self._reconcile_signal = self.create_guard_condition(self._reconcile)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # Foxglove (un)subscriptions arrive on the server's threads; the executor's thread picks
+        # them up within RECONCILE_PERIOD_S (EventsExecutor has no guard conditions).
+        self._dirty = threading.Event()
+        self._reconcile_timer = self.create_timer(RECONCILE_PERIOD_S, self._reconcile_if_dirty, clock=steady)
         self._discovery_timer = self.create_timer(float(self.values["discovery_period_s"]), self._discover,
                                                   clock=steady)
         self.get_logger().info(f"foxglove bridge listening on ws://{self.values['host']}:{self.server.port}")
@@ -164,7 +177,7 @@ class FoxgloveBridgeNode(NanoposNode):
                 clients.add(client_id)
             else:
                 clients.discard(client_id)
-        self._reconcile_signal.trigger()
+        self._dirty.set()
 
     def set_parameters_from_foxglove(self, parameters: list[foxglove.Parameter]) -> list[foxglove.Parameter]:
         outcomes = self.parameters.set_from_foxglove([(p.name, p.get_value()) for p in parameters])
@@ -203,6 +216,11 @@ class FoxgloveBridgeNode(NanoposNode):
         self.set_status(STATUS_OK, f"{len(self._views)} channels, {len(self.parameters.node_names())} nodes",
                         {"channels": ", ".join(sorted(self._views))})
 
+    def _reconcile_if_dirty(self) -> None:
+        if self._dirty.is_set():
+            self._dirty.clear()
+            self._reconcile()
+
     def _reconcile(self) -> None:
         with self._watch_lock:
             watched = {cid for cid, clients in self._watchers.items() if clients}
@@ -230,32 +248,51 @@ class FoxgloveBridgeNode(NanoposNode):
             self._joiners[prefix] = LoopJoiner(float(self.values["display_rate_hz"]), expected)
             depth = int(self.values["frame_depth"])
             return [self.create_subscription(FRAME_TYPES[key], f"{prefix}/{key}", self._frame_callback(prefix, key),
-                                             _best_effort(depth)) for key in expected]
+                                             _best_effort(depth), raw=True) for key in expected]
         self._views[topic] = View(channel, subscribe)
 
-    def _frame_callback(self, prefix: str, key: str) -> Callable[[Any], None]:
+    def _frame_callback(self, prefix: str, key: str) -> Callable[[bytes], None]:
+        """Raw frames: k0, fs and N are read from the CDR bytes; frames without a displayed
+        sample are skipped undeserialized (the first frame checks the peek against the message)."""
         names = _FRAME_FIELDS[key]
+        msg_type = FRAME_TYPES[key]
         view_topic = f"{prefix}/loop"
 
-        def callback(msg: Any) -> None:
+        def callback(data: bytes) -> None:
             joiner = self._joiners.get(prefix)
             if joiner is None:
                 return
-            k0 = int(msg.first_sample)
-            if key == "measurement":
-                last = self._last_k0.get(prefix, -1)
-                if k0 < last:  # a new run: start the display afresh
-                    joiner.reset()
-                    self.server.clear_session()
-                self._last_k0[prefix] = k0
-            records = joiner.add(key, k0, float(msg.sample_rate_hz), {n: getattr(msg, n) for n in names},
-                                 time.monotonic())
+            trusted = self._peek.get(key)
+            peek = peek_frame(data) if trusted is not False else None
+            if trusted and peek is not None:
+                k0, fs, n = peek
+                self._new_run_check(prefix, key, k0)
+                if len(selected_offsets(k0, n, stride(fs, joiner.display_rate_hz))) == 0:
+                    self.frames_skipped += 1
+                    return
+            msg = deserialize_message(data, msg_type)
+            k0, fs = int(msg.first_sample), float(msg.sample_rate_hz)
+            if trusted is None:
+                self._peek[key] = peek == (k0, fs, len(getattr(msg, names[0])))
+                if not self._peek[key]:
+                    self.get_logger().warning(f"{key} frames: CDR peek {peek} != message; deserializing every frame")
+            if not trusted:
+                self._new_run_check(prefix, key, k0)
+            records = joiner.add(key, k0, fs, {n: getattr(msg, n) for n in names}, time.monotonic())
             if records:
                 channel = self._views[view_topic].channel
-                fs = float(msg.sample_rate_hz)
                 for record in records:
                     channel.log(record, log_time=round(record["k"] * 1e9 / fs))
         return callback
+
+    def _new_run_check(self, prefix: str, key: str, k0: int) -> None:
+        """A measurement frame behind the last one: a new run; the display starts afresh."""
+        if key != "measurement":
+            return
+        if k0 < self._last_k0.get(prefix, -1):
+            self._joiners[prefix].reset()
+            self.server.clear_session()
+        self._last_k0[prefix] = k0
 
     def _message_view(self, topic: str, msg_type: type, schema: dict[str, Any],
                       to_record: Callable[[Any], dict[str, Any]], rate_parameter: str | None,
@@ -288,8 +325,35 @@ class FoxgloveBridgeNode(NanoposNode):
 
 
 
+def spin(args: list[str] | None = None) -> int:
+    """Run the bridge until SIGINT/SIGTERM on rclpy's EventsExecutor (callbacks cost a fraction
+    of the default executor's, which walks every entity of the node on each wake-up), in a
+    spin_once loop (shutdown from a signal ends it cleanly)."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = FoxgloveBridgeNode()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:  # a bad parameter value at start-up: one line, exit 1
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
 def main(args: list[str] | None = None) -> None:
-    raise SystemExit(run_node(FoxgloveBridgeNode, args))
+    if os.environ.get("NANOPOS_FOXGLOVE_EXECUTOR") == "single":  # the default executor, for comparison
+        raise SystemExit(run_node(FoxgloveBridgeNode, args))
+    raise SystemExit(spin(args))
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 Messages go out serialized, exactly as recorded, on their recorded topics with their recorded
 QoS (reliability and durability; keep-last depth at least 1000), in recorded order. Timing follows
 the recorded log times scaled by `rate` (2.0 plays twice as fast); `as_fast_as_possible` drops the
-pacing and instead waits, every `ack_every` messages, until every reliable subscriber has
-acknowledged what was sent, so a reliable subscriber loses nothing however slow it is.
+pacing and instead waits, every `ack_every_bytes` sent, until the reliable subscribers have
+acknowledged them (at most 50 ms; at the end without limit), so a reliable subscriber loses nothing however slow it is. (Bursts larger than
+Fast DDS' shared-memory segment, 512 KiB by default, are dropped in transport and only repaired
+after the writer's next heartbeat, ~3 s: so the player keeps what is in flight well below that.)
 
 With `clock:=true` the player publishes /clock (rosgraph_msgs/Clock) with the bag time it is at,
 `clock_frequency_hz` times per second of bag time (and before every message that moves it on),
@@ -20,10 +22,10 @@ Parameters:
   clock (bool, read-only): publish /clock from the bag time
   clock_frequency_hz (float, Hz): /clock rate in bag time
   start_delay_s (float, s): wait after creating the publishers before the first message (discovery)
-  wait_for_subscribers (int): before starting, wait (up to start_delay_s + 10 s) until every
+  wait_for_subscribers (int): before starting, wait (up to start_delay_s + 30 s) until every
       topic has at least this many subscriptions
   loop (bool): start again at the end
-  ack_every (int): with as_fast_as_possible, wait for acknowledgements every this many messages
+  ack_every_bytes (int): with as_fast_as_possible, wait for acknowledgements every this many bytes
 """
 from __future__ import annotations
 
@@ -52,8 +54,8 @@ _SPECS = [
     ParameterSpec("start_delay_s", 1.0, "wait after creating publishers before playing", "s", 0.0, 600.0),
     ParameterSpec("wait_for_subscribers", 0, "subscriptions each topic needs before playing", "", 0, 1000),
     ParameterSpec("loop", False, "start again at the end"),
-    ParameterSpec("ack_every", 200, "as fast as possible: wait for acknowledgements every N messages",
-                  "messages", 1, 100000),
+    ParameterSpec("ack_every_bytes", 131072, "as fast as possible: wait for acknowledgements every N bytes",
+                  "bytes", 1, 1 << 30),
 ]
 
 
@@ -110,7 +112,7 @@ class PlayerNode(NanoposNode):
         self.start_delay_s = float(values["start_delay_s"])
         self.wait_subscribers = int(values["wait_for_subscribers"])
         self.loop = bool(values["loop"])
-        self.ack_every = int(values["ack_every"])
+        self.ack_every_bytes = int(values["ack_every_bytes"])
         self.played = 0
         self.get_logger().info(f"playing {self.bag}: {self.info.message_count} messages on "
                                f"{len(self.publishers_by_topic)} topics over {self.info.duration_s:.3f} s")
@@ -125,14 +127,15 @@ class PlayerNode(NanoposNode):
             message.clock.sec, message.clock.nanosec = divmod(int(bag_time_ns), 1_000_000_000)
             self.clock_publisher.publish(message)
 
-    def wait_for_acks(self, timeout_s: float = 10.0) -> None:
-        for publisher in self.publishers_by_topic.values():
-            publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+    def wait_for_acks(self, topics: set[str] | None = None, timeout_s: float = 10.0) -> None:
+        for topic, publisher in self.publishers_by_topic.items():
+            if topics is None or topic in topics:
+                publisher.wait_for_all_acked(Duration(seconds=timeout_s))
 
 
 def play(node: PlayerNode, executor: Any) -> None:
     """The playback loop (main thread); spins the executor while it waits."""
-    deadline = time.monotonic() + node.start_delay_s + (10.0 if node.wait_subscribers else 0.0)
+    deadline = time.monotonic() + node.start_delay_s + (30.0 if node.wait_subscribers else 0.0)
     ready_at = time.monotonic() + node.start_delay_s
     while time.monotonic() < deadline:
         enough = all(p.get_subscription_count() >= node.wait_subscribers for p in node.publishers_by_topic.values())
@@ -152,7 +155,8 @@ def _play_once(node: PlayerNode, executor: Any) -> None:
     wall_start = time.monotonic()
     rate = node.rate
     next_clock = start_ns
-    since_ack = 0
+    in_flight = 0
+    sent: set[str] = set()
     topics = set(node.publishers_by_topic)
     node.publish_clock(start_ns)
     for message in iter_raw(node.bag, topics):
@@ -180,11 +184,17 @@ def _play_once(node: PlayerNode, executor: Any) -> None:
             next_clock = message.log_time_ns + node.clock_period_ns
         node.publishers_by_topic[message.topic].publish(message.data)
         node.played += 1
-        since_ack += 1
-        if node.fast and since_ack >= node.ack_every:
-            node.wait_for_acks()
-            executor.spin_once(timeout_sec=0.0)
-            since_ack = 0
+        if node.fast:
+            # Flow control: every ack_every_bytes, wait (briefly) for the readers of what was sent.
+            # The wait is capped: readers of a small topic acknowledge only on the writer's periodic
+            # heartbeat (~3 s); the writers' 1000-deep history covers what is still unacknowledged.
+            in_flight += len(message.data)
+            sent.add(message.topic)
+            if in_flight >= node.ack_every_bytes:
+                node.wait_for_acks(sent, timeout_s=0.05)
+                executor.spin_once(timeout_sec=0.0)
+                in_flight = 0
+                sent.clear()
         if not rclpy.ok():
             return
     node.publish_clock(node.info.end_ns)

@@ -37,7 +37,7 @@ from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -193,12 +193,12 @@ def _message_class(type_name: str) -> Any:
 
 
 def make_executor() -> Any:
-    """The EventsExecutor (several thousand raw messages per second on one core), else the default."""
+    """rclpy's EventsExecutor: several thousand raw messages per second on one core, where the
+    default executor spends about a core on 1 kHz (ROS2_FROM_PYPI.md); the default as fallback."""
     try:
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
     except ImportError:  # pragma: no cover - older rclpy
-        from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor()
 
 
