@@ -216,7 +216,8 @@ def _region(ax: Any, fig: Any, plot: PlotSpec, table: Sequence[Mapping[str, Any]
             s=50,
             label="failed",
         )
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=7)
     ax.set_xlabel(plot.x)
     ax.set_ylabel(plot.y)
     if plot.logy:
