@@ -286,8 +286,11 @@ def close_loop(law: Any, plant: Any) -> ClosedLoop:
         control.interconnect([k, plant_sys], inplist=inputs, outlist=outputs, inputs=inputs, outputs=outputs)
     )
     # loop gain at u: L = −K_y P_y (the law adds its feedback with its own sign)
-    out_idx = [list(lp.system.output_labels).index(c) for c in channels]
-    p_y = control.ss(lp.system[out_idx, 0])
-    k_y = control.ss(k[0, 1:])
-    loop_gain = balanced(control.ss(-(k_y * p_y)))
+    if channels:
+        out_idx = [list(lp.system.output_labels).index(c) for c in channels]
+        p_y = control.ss(lp.system[out_idx, 0])
+        k_y = control.ss(k[0, 1:])
+        loop_gain = balanced(control.ss(-(k_y * p_y)))
+    else:  # a pure feed-forward law (2.9) closes no loop: L = 0
+        loop_gain = control.ss(control.tf([0.0], [1.0]))
     return ClosedLoop(plant=lp, controller=k, system=system, loop_gain=loop_gain, law_channels=channels)

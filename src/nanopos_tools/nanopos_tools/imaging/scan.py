@@ -29,13 +29,12 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 
-from nanopos_control.laws.base import LinearControlLaw
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
 from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation, HysteresisCompensationParams
+from nanopos_control.laws.linear_feedforward import LinearFeedforward, LinearFeedforwardParams
 from nanopos_control.laws.model_reference import ModelReferenceControl, ModelReferenceParams
 from nanopos_control.laws.proportional_integral import TABLE_4_2, ProportionalIntegral
 from nanopos_control.laws.repetitive import RepetitiveControl, RepetitiveParams, q_filter
@@ -244,21 +243,6 @@ def stage_hysteresis(set_name: str, dc_gain: float) -> ColemanHodgdonParams:
     return ColemanHodgdonParams(row.alpha, row.beta * scale, row.gamma * scale, linear_gain=dc_gain).validated()
 
 
-class LinearFeedforward(LinearControlLaw):
-    """u_a = r / G_w(0): the linear feed-forward of (2.9) with K = the model's DC gain (no feedback)."""
-
-    measurement_channels: tuple[str, ...] = ()
-
-    def __init__(self, dc_gain: float, sample_rate_hz: float) -> None:
-        if not (math.isfinite(dc_gain) and dc_gain > 0):
-            raise ValueError(f"dc_gain must be > 0 m/V (2.9), got {dc_gain!r}")
-        self.dc_gain = float(dc_gain)
-        super().__init__(sample_rate_hz)
-
-    def controller_lti(self) -> control.StateSpace:
-        return control.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[1.0 / self.dc_gain]])  # (2.9)
-
-
 def _laws(config: ScanConfig, axis: str, stage: SimulatedStage,
           hysteresis: ColemanHodgdonParams | None) -> tuple[list[Any], list[Any]]:
     """(feed-forward, feedback) laws of `config.scheme` for one axis."""
@@ -266,10 +250,10 @@ def _laws(config: ScanConfig, axis: str, stage: SimulatedStage,
     g0 = stage.model.dc_gain()
     scheme = config.scheme
     if scheme == "feedforward":
-        return [LinearFeedforward(g0, fs)], []
+        return [LinearFeedforward(LinearFeedforwardParams(g0), fs)], []
     if scheme == "hysteresis":
         if hysteresis is None:
-            return [LinearFeedforward(g0, fs)], []
+            return [LinearFeedforward(LinearFeedforwardParams(g0), fs)], []
         params = HysteresisCompensationParams.from_hysteresis(
             hysteresis, adapt_hysteresis=False, adapt_gain=False, parameter_smoothing_s=0.0)
         return [HysteresisCompensation(params, fs)], []  # (2.11) with the known model
