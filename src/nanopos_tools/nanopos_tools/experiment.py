@@ -60,6 +60,7 @@ class RunSpec:
     stage: dict[str, Any]
     trajectory: dict[str, Any]
     description: str = ""
+    expect: dict[str, float] = field(default_factory=dict)  # the thesis' values of analysis metrics
 
 
 @dataclass
@@ -75,6 +76,7 @@ class Experiment:
     skip_s: float = 0.0
     frame_size: int = 100
     path: Path | None = None
+    reproduces: str = ""
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -161,7 +163,8 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
             parameters={str(k): _params(v, f"{where}.parameters.{k}") for k, v in parameters.items()},
             stage=_merge(stage, _params(run.get("stage"), f"{where}.stage")),
             trajectory=_merge(trajectory, _params(run.get("trajectory"), f"{where}.trajectory")),
-            description=str(run.get("description", ""))))
+            description=str(run.get("description", "")),
+            expect={str(k): _float(v, f"{where}.expect.{k}") for k, v in (run.get("expect") or {}).items()}))
     if len({r.name for r in runs}) != len(runs):
         raise ExperimentError("runs: names must be unique")
     events = []
@@ -189,7 +192,7 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
     return Experiment(name=str(name), description=str(data.get("description", "")), duration_s=duration,
                       mode=mode, axis=str(data.get("axis", "x")), runs=runs, events=events,
                       record_topics=None if topics == "all" else list(topics), skip_s=skip,
-                      frame_size=frame_size, path=path)
+                      frame_size=frame_size, path=path, reproduces=str(data.get("reproduces", "")))
 
 
 def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
@@ -401,13 +404,19 @@ SUMMARY_COLUMNS = [("rmse_m", "RMSE", 1e9, "nm"), ("max_error_m", "ME", 1e9, "nm
 
 
 def summary_table(result: ExperimentResult) -> str:
-    """The table printed at the end of `nanopos experiment run`."""
-    header = ["run", *[f"{label} [{unit}]" for _, label, _, unit in SUMMARY_COLUMNS], "wall [s]", "status"]
+    """The table printed at the end of `nanopos experiment run` (thesis values where the file has them)."""
+    expects = {spec.name: spec.expect for spec in result.experiment.runs}
+    expected_keys = [c for c in SUMMARY_COLUMNS if any(c[0] in e for e in expects.values())]
+    header = ["run", *[f"{label} [{unit}]" for _, label, _, unit in SUMMARY_COLUMNS],
+              *[f"thesis {label} [{unit}]" for _, label, _, unit in expected_keys], "wall [s]", "status"]
     lines = []
     for run in result.runs:
         cells = [run.name]
         for key, _, scale, _ in SUMMARY_COLUMNS:
             value = run.metrics.get(key)
+            cells.append("—" if value is None else f"{value * scale:.3g}")
+        for key, _, scale, _ in expected_keys:
+            value = expects.get(run.name, {}).get(key)
             cells.append("—" if value is None else f"{value * scale:.3g}")
         cells += [f"{run.wall_s:.1f}", "ok" if not run.error else run.error[:60]]
         lines.append(cells)
