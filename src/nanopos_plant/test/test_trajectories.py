@@ -143,3 +143,56 @@ def test_sample_matches_frame() -> None:
     r, v, a = tr.frame(1000, 3)
     s = tr.sample(1001)
     assert (s.position, s.velocity, s.acceleration) == (r[1], v[1], a[1])
+
+
+def _knot_distance(tr: ModifiedTriangle, t: np.ndarray) -> np.ndarray:
+    """Distance (s) of each t from the nearest knot t1, t2 of either half period."""
+    th = np.mod(t - tr.delay_s, tr.period / 2)
+    return np.min(np.abs(th[:, None] - np.array([0.0, tr.t1, tr.t2, tr.period / 2])[None, :]), axis=1)
+
+
+@pytest.mark.parametrize(("args", "length"), [
+    ((1 * UM, 50.0, 100e3), 2000),  # the bench's triangle: 2000 samples per period
+    ((1 * UM, 80.0, 100e3, 0.8, 3), 1250),
+    ((1 * UM, 30.0, 100e3, 0.5, 2, 2 * UM, 3.3e-5), 10000),  # 3 periods = 10 000 samples; delay, offset
+    ((5 * UM, 5.0, 50e3, 0.9, 1), 10000),
+    ((1 * UM, 50.0, 100e3, 1.0), 2000),  # h = 1: a plain triangle
+])
+def test_triangle_table_gives_the_evaluated_values(args: tuple[float, ...], length: int) -> None:
+    tr = ModifiedTriangle(*args)  # type: ignore[arg-type]
+    assert tr._table_len == length
+    nd = tr.derivatives if tr._poly is not None else 1  # h = 1: rdot jumps at the apex
+    # within the table's span the values are evaluate's, bit for bit
+    for k0, n in ((0, length), (17, 100), (length - 30, 30)):
+        for got, want in zip(tr.frame(k0, n), tr.evaluate(tr.times(k0, n)), strict=True):
+            np.testing.assert_array_equal(got, want)
+    r_all, v_all, a_all = tr.frame(0, length)
+    if tr._poly is not None and tr._poly.degree() >= 3:
+        jerk = float(np.max(np.abs(tr._poly.deriv(3)(np.linspace(-(tr.t2 - tr.t1) / 2, (tr.t2 - tr.t1) / 2, 1001)))))
+    else:
+        jerk = 0.0
+    slopes = (float(np.max(np.abs(v_all))), float(np.max(np.abs(a_all))), jerk)
+    scales = (float(np.max(np.abs(r_all))), slopes[0], slopes[1])
+    # later periods, wrapping frames, frames longer than the table, negative k
+    for k0, n in ((length - 40, 100), (123_456, 3000), (10**7 + 17, 2 * length + 5), (-555, 300)):
+        got = tr.frame(k0, n)
+        t = tr.times(k0, n)
+        want = tr.evaluate(t)
+        far = _knot_distance(tr, t) > 1e-9 * tr.period
+        for j in range(3):
+            # evaluate rounds t_k mod tau_p to ~eps * t_k (the table indexes k mod its length
+            # exactly): values differ by that time error times the next derivative, plus rounding
+            tol = 16 * np.finfo(float).eps * ((abs(t).max() + tr.period) * slopes[j] + scales[j])
+            sel = far if j >= nd else np.ones(n, bool)  # the n_d-th derivative jumps at a knot
+            assert np.max(np.abs(got[j] - want[j])[sel], initial=0.0) <= tol, (k0, j)
+    # frames are fresh arrays: writing one changes neither the table nor the next frame
+    r, _, _ = tr.frame(5, 10)
+    r[:] = 1.0
+    np.testing.assert_array_equal(tr.frame(5, 10)[0], tr.evaluate(tr.times(5, 10))[0])
+
+
+def test_triangle_without_a_whole_sample_period_evaluates_directly() -> None:
+    tr = ModifiedTriangle(2 * UM, 37.3, 100e3, 0.7, 4, offset=1 * UM, delay_s=1.3e-4)
+    assert tr._table_len == 0  # 100e3 / 37.3 samples: no whole number within 16 periods
+    for got, want in zip(tr.frame(98_765, 500), tr.evaluate(tr.times(98_765, 500)), strict=True):
+        np.testing.assert_array_equal(got, want)

@@ -51,6 +51,11 @@ class Trajectory(ABC):
         return (k0 + np.arange(n)) / self.sample_rate_hz
 
 
+# a modified triangle tabulates at most this many periods / samples (3 x 8 bytes per sample)
+_TABLE_PERIODS = 16
+_TABLE_MAX = 200_000
+
+
 def _check_fs(fs: float) -> None:
     if not fs > 0 or not math.isfinite(fs):
         raise ValueError(f"sample_rate_hz must be > 0 and finite, got {fs!r}")
@@ -104,6 +109,15 @@ class ModifiedTriangle(Trajectory):
         self.t1 = tau / 4.0 * self.linear_fraction
         self.t2 = tau / 4.0 * (2.0 - self.linear_fraction)
         self._poly = self._fit_polynomial()
+        # the polynomial piece and its two derivatives, highest power first, derived once (Horner)
+        if self._poly is not None:
+            self._pieces: tuple[FloatArray, FloatArray, FloatArray] | None = (
+                self._poly.coef[::-1].copy(), self._poly.deriv(1).coef[::-1].copy(),
+                self._poly.deriv(2).coef[::-1].copy())
+        else:
+            self._pieces = None
+        self._table_len = self._table_length()
+        self._table: FloatArray | None = None  # (3, table_len), built at the first frame
 
     @classmethod
     def from_linear_range(
@@ -152,36 +166,68 @@ class ModifiedTriangle(Trajectory):
         coef_x = coef_xi / half ** np.arange(n_coef)
         return np.polynomial.Polynomial(coef_x)
 
+    def _table_length(self) -> int:
+        """Samples in the shortest whole number of periods (at most _TABLE_PERIODS) that is a whole
+        number of samples, when that is at most _TABLE_MAX samples; 0 when there is none."""
+        spp = self.sample_rate_hz / self.frequency_hz  # samples per period tau_p fs
+        for m in range(1, _TABLE_PERIODS + 1):
+            total = m * spp
+            length = round(total)
+            if length > _TABLE_MAX:
+                return 0
+            if length > 0 and abs(total - length) <= 8.0 * np.finfo(float).eps * length:
+                return int(length)
+        return 0
+
     def evaluate(self, t: FloatArray) -> Frame:
         """(r, rdot, rddot) at times t (s)."""
         tau = self.period
         tt = np.mod(np.asarray(t, dtype=float) - self.delay_s, tau)
-        sign = np.where(tt >= tau / 2.0, -1.0, 1.0)
-        th = np.where(tt >= tau / 2.0, tt - tau / 2.0, tt)
-        r = np.empty_like(th)
-        v = np.empty_like(th)
-        a = np.zeros_like(th)
+        second = tt >= tau / 2.0  # the falling half: r = offset - r(t - tau_p/2)
+        th = np.where(second, tt - tau / 2.0, tt)
+        sign = np.where(second, -1.0, 1.0)
         rising = th < self.t1
         falling = th > self.t2
+        r = np.where(rising, self.slope * th, 2.0 * self.amplitude - self.slope * th)
+        v = np.where(rising, self.slope, -self.slope)
+        a = np.zeros_like(th)
         middle = ~(rising | falling)
-        r[rising] = self.slope * th[rising]
-        v[rising] = self.slope
-        r[falling] = 2.0 * self.amplitude - self.slope * th[falling]
-        v[falling] = -self.slope
-        if self._poly is not None and np.any(middle):
-            x = th[middle] - tau / 4.0
-            p1 = self._poly.deriv(1)
-            p2 = self._poly.deriv(2)
-            r[middle] = self._poly(x)
-            v[middle] = p1(x)
-            a[middle] = p2(x)
-        elif np.any(middle):  # h = 1: the apex itself
-            r[middle] = self.amplitude
-            v[middle] = 0.0
-        return self.offset + sign * r, sign * v, sign * a
+        if np.any(middle):
+            if self._pieces is not None:
+                x = th[middle] - tau / 4.0
+                p0, p1, p2 = self._pieces
+                r[middle] = np.polyval(p0, x)  # the same Horner sums as Polynomial.__call__
+                v[middle] = np.polyval(p1, x)
+                a[middle] = np.polyval(p2, x)
+            else:  # h = 1: the apex itself
+                r[middle] = self.amplitude
+                v[middle] = 0.0
+        r *= sign
+        r += self.offset
+        v *= sign
+        a *= sign
+        return r, v, a
 
     def frame(self, k0: int, n: int) -> Frame:
-        return self.evaluate(self.times(k0, n))
+        """(r, rdot, rddot) for samples k0 .. k0 + n - 1.
+
+        When a whole number of periods is a whole number of samples (`_table_length`), the values
+        come from a table of those periods evaluated once at t_j = j / fs (`evaluate`), indexed by
+        k mod the table length: the same numbers as `evaluate(times(k0, n))` up to the rounding
+        of t_k mod tau_p there (about eps * t_k) — except that a sample lying exactly on a knot
+        t1, t2 may take the other side's value of the n_d-th derivative, which jumps there."""
+        length = self._table_len
+        if length == 0:
+            return self.evaluate(self.times(k0, n))
+        table = self._table
+        if table is None:
+            table = self._table = np.vstack(self.evaluate(self.times(0, length)))
+        i0 = int(k0) % length
+        if i0 + n <= length:
+            block = table[:, i0:i0 + n].copy()
+        else:
+            block = table[:, (i0 + np.arange(n)) % length]
+        return block[0], block[1], block[2]
 
 
 # ------------------------------------------------------------------------------------------
