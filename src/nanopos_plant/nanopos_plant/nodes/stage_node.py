@@ -156,7 +156,8 @@ def input_nonlinearities(values: Mapping[str, Any], dc_gain: float) -> list[Inpu
     """Hysteresis (2.1) against the stage's linear gain (2.34) and creep (C.4), as enabled."""
     out: list[InputNonlinearity] = []
     if values["hysteresis_enabled"]:
-        out.append(ColemanHodgdon(table_2_1_params(str(values["hysteresis_set"])).with_linear_gain(dc_gain)))
+        # the row's loop shape moved onto this stage (2.34), not the ch. 2 stage's gain
+        out.append(ColemanHodgdon(table_2_1_params(str(values["hysteresis_set"])).on_stage(dc_gain)))
     if values["creep_enabled"]:
         fractions, taus = tuple(values["creep_fractions"]), tuple(values["creep_time_constants_s"])
         if len(fractions) != len(taus):
