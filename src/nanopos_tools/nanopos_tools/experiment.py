@@ -388,15 +388,31 @@ def run_experiment(experiment: Experiment, bags_dir: str | Path = "bags",
 
 
 def _analyse(bag: Path, skip_s: float) -> dict[str, Any]:
+    """`nanopos analyze` of one run (figures and report in <bag>/analysis); the metrics document."""
     from nanopos_tools.analysis import analyze_bag
 
-    return dict(analyze_bag(bag, skip_s=skip_s).metrics)
+    result = analyze_bag(bag, skip_s=skip_s)
+    document = dict(result.metrics)
+    document["report"] = str(result.report_path) if result.report_path else None
+    return document
 
 
-def _report(bags: list[Path], folder: Path, skip_s: float) -> Path:
-    from nanopos_tools.analysis import write_report
+def _report(bags: list[Path], folder: Path, skip_s: float) -> Path | None:
+    """One report for the experiment: the run's own, or the side-by-side comparison of all runs."""
+    from nanopos_tools.analysis import compare_bags
 
-    return Path(write_report(bags, folder / "report", skip_s=skip_s))
+    if len(bags) == 1:
+        report = (folder / bags[0].name / "analysis" / "report.html")
+        return report if report.exists() else None
+    comparison = compare_bags(bags, out_dir=folder / "comparison", skip_s=skip_s)
+    return comparison.report_path
+
+
+def metric(document: dict[str, Any], key: str) -> Any:
+    """A summary metric from `nanopos analyze`'s document (tracking section) or a flat one."""
+    if key in document:
+        return document[key]
+    return (document.get("tracking") or {}).get(key)
 
 
 SUMMARY_COLUMNS = [("rmse_m", "RMSE", 1e9, "nm"), ("max_error_m", "ME", 1e9, "nm"),
@@ -413,7 +429,7 @@ def summary_table(result: ExperimentResult) -> str:
     for run in result.runs:
         cells = [run.name]
         for key, _, scale, _ in SUMMARY_COLUMNS:
-            value = run.metrics.get(key)
+            value = metric(run.metrics, key)
             cells.append("—" if value is None else f"{value * scale:.3g}")
         for key, _, scale, _ in expected_keys:
             value = expects.get(run.name, {}).get(key)
