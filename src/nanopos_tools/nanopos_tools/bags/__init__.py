@@ -5,6 +5,7 @@ raw messages, frames as numpy arrays), and recovery of bags whose writer died (`
 from nanopos_tools.bags.reader import (
     BagError,
     BagInfo,
+    Progress,
     RawMessage,
     TopicData,
     TopicInfo,
@@ -18,5 +19,5 @@ from nanopos_tools.bags.reader import (
 )
 from nanopos_tools.bags.writer import DEFAULT_QOS, BagWriter
 
-__all__ = ["DEFAULT_QOS", "BagError", "BagInfo", "BagWriter", "RawMessage", "TopicData", "TopicInfo", "bag_files",
+__all__ = ["DEFAULT_QOS", "BagError", "BagInfo", "BagWriter", "Progress", "RawMessage", "TopicData", "TopicInfo", "bag_files",
            "bag_info", "iter_raw", "qos_from_dict", "read_messages", "read_topics", "reindex"]

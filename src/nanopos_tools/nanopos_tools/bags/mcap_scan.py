@@ -197,6 +197,8 @@ def scan(path: str | Path, state: ScanState | None = None, want: Callable[[McapC
                 state.bytes_read = pos
                 if progress is not None:
                     progress(pos)
+            if progress is not None:
+                progress(state.size)
             if not state.complete and state.damaged_at is None:
                 state.damaged_at, state.damage = state.size, "file ends without a footer"
         finally:

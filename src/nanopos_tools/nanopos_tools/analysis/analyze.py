@@ -1,0 +1,252 @@
+"""`analyze_bag` and `compare_bags`: metrics (JSON-ready dict), PNG figures and an HTML report."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nanopos_tools.analysis import figures, metrics, report
+from nanopos_tools.analysis.run import RunData, load_run
+from nanopos_tools.bags import Progress
+
+
+@dataclass
+class AnalysisResult:
+    """What `analyze_bag` found: `metrics` (the JSON document), the run's arrays, written files."""
+
+    run: RunData
+    metrics: dict[str, Any]
+    figures: dict[str, Path] = field(default_factory=dict)
+    report_path: Path | None = None
+    json_path: Path | None = None
+    spectrum: tuple[np.ndarray, np.ndarray] | None = None
+    response: metrics.FrequencyResponse | None = None
+
+
+def default_skip_s(duration_s: float, fundamental_hz: float | None) -> float:
+    """The transient skipped when no --skip-s is given: a quarter of the run, at least two periods
+    of a periodic reference, at most half the run."""
+    skip = 0.25 * duration_s
+    if fundamental_hz:
+        skip = max(skip, 2.0 / fundamental_hz)
+    return float(min(skip, 0.5 * duration_s))
+
+
+def _clean(value: Any) -> Any:
+    """NaN/inf → None, numpy scalars → Python, for strict JSON."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items() if not str(k).startswith("_")}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def analyze_run(run: RunData, skip_s: float | None = None, limit_v: float = metrics.AMPLIFIER_LIMIT_V,
+                nperseg: int | None = None, frequency_response: bool | None = None) -> AnalysisResult:
+    """Metrics of a loaded run (see `analyze_bag`)."""
+    fs = run.sample_rate_hz
+    f0 = metrics.fundamental_frequency(run.reference, fs)
+    skip = default_skip_s(run.duration_s, f0) if skip_s is None else float(skip_s)
+    if skip >= run.duration_s:
+        raise ValueError(f"skip_s = {skip:g} s is not shorter than the run ({run.duration_s:.4g} s)")
+    steady = metrics.steady_mask(run.t, skip)
+    tracking = metrics.tracking_metrics(run.t, run.reference, run.displacement, skip)
+    e = run.error[steady]
+    segment = nperseg or metrics.default_nperseg(e.size, fs, f0)
+    f, psd = metrics.error_psd(e, fs, segment)
+    result: dict[str, Any] = {
+        "bag": str(run.path), "name": run.name, "axis": run.axis, "sample_rate_hz": fs,
+        "duration_s": run.duration_s, "samples": int(run.k.size), "skip_s": skip,
+        "bag_complete": run.info.complete, "notes": list(run.info.notes),
+        "topics": {t.name: t.count for t in run.info.topics}, "missing_samples": run.missing_samples,
+        "reference": {"fundamental_hz": f0, "kind": "periodic" if f0 else "broadband",
+                      "max_m": tracking.reference_max_m, "rms_m": tracking.reference_rms_m,
+                      "range_m": tracking.reference_range_m},
+        "tracking": tracking.to_dict(),
+        "error_psd": {"nperseg": int(min(segment, e.size)), "resolution_hz": float(f[1] - f[0]) if f.size > 1 else None,
+                      "harmonics": metrics.harmonic_levels(f, psd, f0) if f0 else []},
+    }
+    if run.true_displacement is not None:
+        true_error = metrics.tracking_metrics(run.t, run.reference, run.true_displacement, skip)
+        result["tracking_true_displacement"] = true_error.to_dict()
+    control = run.control_voltage if run.control_voltage is not None else run.applied_voltage
+    result["control"] = (metrics.input_metrics(control[steady], limit_v).to_dict() | {
+        "signal": "control_voltage" if run.control_voltage is not None else "applied_voltage"}
+        if control is not None and np.any(np.isfinite(control[steady])) else {"limit_v": limit_v})
+    result["estimates"] = {}
+    for trace in run.estimates:
+        for name, values in trace.values.items():
+            late = values[trace.time_s >= run.t[0] + skip]
+            result["estimates"][name] = {
+                "topic": trace.topic, "method": trace.method, "unit": trace.units.get(name, ""),
+                "final": float(values[-1]) if values.size else None,
+                "steady_mean": float(np.nanmean(late)) if late.size and np.any(np.isfinite(late)) else None,
+                "steady_std": float(np.nanstd(late)) if late.size and np.any(np.isfinite(late)) else None}
+    result["loop_statistics"] = _statistics_summary(run)
+    result["events"] = run.events
+    response = None
+    broadband = f0 is None
+    if frequency_response or (frequency_response is None and broadband):
+        response = metrics.frequency_response(run.reference[steady], run.displacement[steady], fs,
+                                              nperseg=min(nperseg or 4096, int(np.count_nonzero(steady))))
+        result["frequency_response"] = response.summary()
+    else:
+        result["frequency_response"] = None
+    return AnalysisResult(run=run, metrics=result, spectrum=(f, psd), response=response)
+
+
+def _statistics_summary(run: RunData) -> dict[str, Any] | None:
+    stats = run.statistics
+    if stats is None or stats.count == 0:
+        return None
+    out: dict[str, Any] = {"messages": stats.count}
+    for key in ("samples", "frames", "overruns", "dac_saturations", "amplifier_saturations", "adc_saturations",
+                "rejected_samples", "watchdog_trips"):
+        if key in stats.scalars:
+            out[key] = int(stats.scalars[key][-1])
+    if "samples_per_second" in stats.scalars:
+        rate = stats.scalars["samples_per_second"].astype(float)
+        out["samples_per_second_mean"] = float(np.mean(rate))
+        out["samples_per_second_min"] = float(np.min(rate))
+        out["real_time_factor_mean"] = float(np.mean(rate) / run.sample_rate_hz)
+    if "frame_compute_time_mean_s" in stats.scalars:
+        out["frame_compute_time_mean_s"] = float(np.mean(stats.scalars["frame_compute_time_mean_s"]))
+    if "frame_compute_time_max_s" in stats.scalars:
+        out["frame_compute_time_max_s"] = float(np.max(stats.scalars["frame_compute_time_max_s"]))
+    if "safe_state" in stats.scalars:
+        out["safe_state_at_end"] = bool(stats.scalars["safe_state"][-1])
+    return out
+
+
+def analyze_bag(path: str | Path, out_dir: str | Path | None = None, skip_s: float | None = None,
+                axis: str | None = None, limit_v: float = metrics.AMPLIFIER_LIMIT_V, nperseg: int | None = None,
+                frequency_response: bool | None = None, figures_and_report: bool = True,
+                progress: Progress | None = None) -> AnalysisResult:
+    """Analyse one recorded run.
+
+    Reads the reference and measurement frames of `axis` (default: the only or first namespace
+    with reference frames) and computes, over the steady-state part (t ≥ t0 + skip_s; default
+    `default_skip_s`): RMSE and maximum error, absolute and relative to the reference (Tables 3.8
+    and 4.5), the Welch PSD of the error with the levels at the odd harmonics of the reference
+    fundamental, control input statistics against ±`limit_v`, estimate traces, loop statistics,
+    and, for broadband (PRBS/noise) references or when asked, the empirical T and S.
+    With `figures_and_report`, writes PNG figures, `report.html` (self-contained) and
+    `metrics.json` to `out_dir` (default `<bag>/analysis`). Returns an `AnalysisResult`.
+    """
+    run = load_run(path, axis, progress)
+    result = analyze_run(run, skip_s, limit_v, nperseg, frequency_response)
+    if figures_and_report:
+        out = Path(out_dir) if out_dir is not None else _default_out(Path(path))
+        out.mkdir(parents=True, exist_ok=True)
+        internal = dict(result.metrics, _psd=result.spectrum, _frf=result.response)
+        result.figures = figures.all_figures(run, internal, out)
+        result.metrics["figures"] = {name: p.name for name, p in result.figures.items()}
+        result.json_path = out / "metrics.json"
+        result.report_path = out / "report.html"
+        result.metrics["report"] = str(result.report_path)
+        result.metrics = _clean(result.metrics)
+        result.json_path.write_text(json.dumps(result.metrics, indent=2))
+        result.report_path.write_text(report.run_report(result.metrics, result.figures))
+    else:
+        result.metrics = _clean(result.metrics)
+    return result
+
+
+def _default_out(path: Path) -> Path:
+    return (path if path.is_dir() else path.parent) / "analysis"
+
+
+@dataclass
+class ComparisonResult:
+    results: list[AnalysisResult]
+    table: list[dict[str, Any]]
+    figures: dict[str, Path] = field(default_factory=dict)
+    report_path: Path | None = None
+    json_path: Path | None = None
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return {"runs": [r.metrics for r in self.results], "table": self.table,
+                "figures": {k: p.name for k, p in self.figures.items()},
+                "report": str(self.report_path) if self.report_path else None}
+
+
+COMPARED = [  # (label, path in the metrics, scale, unit)
+    ("fundamental f_p", ("reference", "fundamental_hz"), 1.0, "Hz"),
+    ("reference range 2λ", ("reference", "range_m"), 1e6, "µm"),
+    ("ME abs.", ("tracking", "max_error_m"), 1e6, "µm"),
+    ("ME rel.", ("tracking", "max_error_relative"), 100.0, "%"),
+    ("RMSE abs.", ("tracking", "rmse_m"), 1e6, "µm"),
+    ("RMSE rel.", ("tracking", "rmse_relative"), 100.0, "%"),
+    ("max |u| / limit", ("control", "peak_fraction_of_limit"), 100.0, "%"),
+    ("saturated samples", ("control", "saturated_samples"), 1.0, ""),
+    ("bandwidth of T", ("frequency_response", "bandwidth_T_hz"), 1.0, "Hz"),
+    ("bandwidth of S", ("frequency_response", "bandwidth_S_hz"), 1.0, "Hz"),
+    ("steady window", ("tracking", "samples"), 1.0, "samples"),
+]
+
+
+def _lookup(data: dict[str, Any], keys: tuple[str, ...]) -> Any:
+    for key in keys:
+        if not isinstance(data, dict) or data.get(key) is None:
+            return None
+        data = data[key]
+    return data
+
+
+def compare_bags(paths: list[str | Path], out_dir: str | Path | None = None, skip_s: float | None = None,
+                 axis: str | None = None, limit_v: float = metrics.AMPLIFIER_LIMIT_V, nperseg: int | None = None,
+                 frequency_response: bool | None = None, figures_and_report: bool = True,
+                 progress: Progress | None = None) -> ComparisonResult:
+    """Analyse several runs and put them side by side: one table (rows = metrics, one column per
+    run) and overlaid error, error-PSD, map and (where present) frequency-response plots, in one
+    HTML report and `comparison.json` under `out_dir` (default `<parent of first bag>/comparison`)."""
+    if len(paths) < 2:
+        raise ValueError("compare_bags needs at least two bags")
+    results = [analyze_bag(p, skip_s=skip_s, axis=axis, limit_v=limit_v, nperseg=nperseg,
+                           frequency_response=frequency_response, figures_and_report=False, progress=progress)
+               for p in paths]
+    names = [r.run.name for r in results]
+    if len(set(names)) != len(names):  # same directory names in different places
+        for i, r in enumerate(results):
+            r.run.name = f"{r.run.name} ({i + 1})"
+            r.metrics["name"] = r.run.name
+    table = []
+    for label, keys, scale, unit in COMPARED:
+        values = [_lookup(r.metrics, keys) for r in results]
+        if all(v is None for v in values):
+            continue
+        table.append({"metric": label, "unit": unit,
+                      "values": {r.run.name: (v * scale if isinstance(v, (int, float)) else v)
+                                 for r, v in zip(results, values, strict=True)}})
+    comparison = ComparisonResult(results, table)
+    if figures_and_report:
+        out = Path(out_dir) if out_dir is not None else Path(paths[0]).resolve().parent / "comparison"
+        out.mkdir(parents=True, exist_ok=True)
+        runs = [(r.run, r.metrics["skip_s"], r.metrics["reference"]["fundamental_hz"]) for r in results]
+        comparison.figures["error"] = figures.save(figures.overlay_error(runs), out / "compare_error.png")
+        spectra = [(r.run.name, *r.spectrum, r.metrics["reference"]["fundamental_hz"])
+                   for r in results if r.spectrum is not None]
+        comparison.figures["error_psd"] = figures.save(figures.overlay_psd(spectra), out / "compare_error_psd.png")
+        comparison.figures["map"] = figures.save(figures.overlay_map([(r.run, r.metrics["skip_s"]) for r in results]),
+                                                 out / "compare_map.png")
+        responses = [(r.run.name, r.response) for r in results if r.response is not None]
+        if responses:
+            comparison.figures["frequency_response"] = figures.save(
+                figures.frequency_response(responses), out / "compare_frequency_response.png")
+        comparison.report_path = out / "comparison.html"
+        comparison.json_path = out / "comparison.json"
+        comparison.report_path.write_text(report.comparison_report(comparison.table, [r.metrics for r in results],
+                                                                   comparison.figures))
+        comparison.json_path.write_text(json.dumps(_clean(comparison.metrics), indent=2))
+    return comparison
