@@ -76,23 +76,22 @@ def _convert(v: float, lsb: float, lo: float, hi: float, limit: float, noise: fl
 @njit(cache=True)
 def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     r: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray, meas: FloatArray, meas_c: FloatArray,
-    amp_row: FloatArray, ua_row: FloatArray, ua_row_c: FloatArray, conv: FloatArray, sc: FloatArray,
-    flags: IntArray, n_dac: FloatArray, n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray,
-    n_f: FloatArray, ext: FloatArray, ch: FloatArray,
-    la: FloatArray, lb: FloatArray, lc: FloatArray, ld: FloatArray, lx: FloatArray, lstart: IntArray,
-    out: FloatArray, counts: IntArray,
+    rows: FloatArray, sc: FloatArray, flags: IntArray, n_dac: FloatArray, n_adc: FloatArray,
+    n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray, ch: FloatArray,
+    lab: FloatArray, lcd: FloatArray, lx: FloatArray, lstart: IntArray, out: FloatArray,
 ) -> None:
     """Step the stage and the laws over len(r) samples; state arrays are updated in place.
 
     ab, ab_c (x_{k+1} = [A_d B_d] [x; v]) and meas, meas_c (the six read rows of [C D]) are given
-    transposed, so every matrix-vector product runs column by column over contiguous memory.
-    sc = [amp limit, 1/g_amp, 1/k_s, u_prev, cached y (6)]; flags = [n_states, clamped, force ADC,
-    delay, cached y, number of feed-forward laws]; conv rows = DAC, ADC, force ADC
-    (Δ, lo, hi, limit); noise: n_dac, n_w, n_f per sample, n_adc, n_fadc per conversion (one
-    fewer with a cached y_k0, whose conversion is done); ext rows = d_u, d_w;
-    ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: block-diagonal (la, lb) and rows
-    (lc, ld) on the inputs [r, MEASUREMENT_CHANNELS], law j owning states lstart[j]:lstart[j+1].
-    counts += [DAC, ADC, force ADC, amplifier] saturations.
+    transposed, so every matrix-vector product runs column by column over contiguous memory;
+    rows = [amplifier_unsaturated, applied_voltage, applied_voltage clamped] rows of [C D].
+    sc = [amp limit, 1/g_amp, 1/k_s, u_prev, cached y (6), DAC, ADC, force ADC (Δ, lo, hi, limit)];
+    flags = [n_states, clamped, force ADC, delay, cached y, number of feed-forward laws, first
+    output column, saturations DAC, ADC, force ADC, amplifier (incremented)]; noise: n_dac, n_w,
+    n_f per sample, n_adc, n_fadc per conversion (one fewer with a cached y_k0, whose conversion is
+    done); ext rows = d_u, d_w; ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: the
+    block-diagonal system lab = [A B], lcd = [C D] on [x; r, MEASUREMENT_CHANNELS], law j owning
+    states lstart[j]:lstart[j+1]. Sample i goes to column flags[6] + i of out (rows of ROWS).
     """
     n = r.shape[0]
     ns = flags[0]
@@ -101,6 +100,7 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     has_fadc = flags[2] != 0
     delay = flags[3] != 0
     n_ff = flags[5]
+    col = flags[6]
     limit = sc[0]
     inv_amp = sc[1]
     inv_sen = sc[2]
@@ -126,12 +126,12 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
                 xq = xu[q]
                 for j in range(6):
                     y[j] += rows_t[q, j] * xq
-            v, s = _convert(y[0], conv[1, 0], conv[1, 1], conv[1, 2], conv[1, 3], n_adc[i - off])
-            counts[1] += s
+            v, s = _convert(y[0], sc[14], sc[15], sc[16], sc[17], n_adc[i - off])
+            flags[8] += s
             w[1] = v * inv_sen  # displacement, m
             if has_fadc:
-                v, s = _convert(y[1], conv[2, 0], conv[2, 1], conv[2, 2], conv[2, 3], n_fadc[i - off])
-                counts[2] += s
+                v, s = _convert(y[1], sc[18], sc[19], sc[20], sc[21], n_fadc[i - off])
+                flags[9] += s
                 w[2] = v
             else:
                 w[2] = y[1]
@@ -150,10 +150,10 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
             s1 = lstart[j + 1]
             cx = 0.0
             for q in range(s0, s1):
-                cx += lc[j, q] * lx[q]
+                cx += lcd[j, q] * lx[q]
             dw = 0.0
             for q in range(7):
-                dw += ld[j, q] * w[q]
+                dw += lcd[j, n_lx + q] * w[q]
             if j < n_ff:
                 u_ff += cx + dw
             else:
@@ -161,10 +161,10 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
             for p in range(s0, s1):
                 ax = 0.0
                 for q in range(s0, s1):
-                    ax += la[p, q] * lx[q]
+                    ax += lab[p, q] * lx[q]
                 bw = 0.0
                 for q in range(7):
-                    bw += lb[p, q] * w[q]
+                    bw += lab[p, n_lx + q] * w[q]
                 lxnext[p] = ax + bw
         if n_laws == n_ff:
             u = u_ff
@@ -176,15 +176,15 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
         else:
             u_dac = u
         # 5.-6. stage.advance(u_dac)
-        v, s = _convert(u_dac * inv_amp, conv[0, 0], conv[0, 1], conv[0, 2], conv[0, 3], n_dac[i])
-        counts[0] += s
+        v, s = _convert(u_dac * inv_amp, sc[10], sc[11], sc[12], sc[13], n_dac[i])
+        flags[7] += s
         xu[ns] = v
         d_u = 0.0
         if n_ch > 0:
-            row = ua_row_c if clamped else ua_row
+            ua = 2 if clamped else 1
             u_a = 0.0
             for q in range(nv):
-                u_a += row[q] * xu[q]
+                u_a += rows[ua, q] * xu[q]
             for c in range(n_ch):
                 bound = ch[c, 0]
                 delta = u_a - ch[c, 4]
@@ -208,11 +208,11 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
         a_x = 0.0
         a_xn = 0.0
         for q in range(ns):
-            a_x += amp_row[q] * xu[q]
-            a_xn += amp_row[q] * xnext[q]
+            a_x += rows[0, q] * xu[q]
+            a_xn += rows[0, q] * xnext[q]
         a_v = 0.0
         for q in range(ns, nv):
-            a_v += amp_row[q] * xu[q]
+            a_v += rows[0, q] * xu[q]
         amp_start = a_x + a_v
         amp_end = a_xn + a_v
         if abs(amp_end) > limit or abs(amp_start) > limit:
@@ -224,20 +224,21 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
                 for p in range(ns):
                     xnext[p] += ab_c[q, p] * xq
             clamped = True
-            counts[3] += 1
+            flags[10] += 1
         else:
             clamped = False
         for q in range(ns):
             xu[q] = xnext[q]
-        out[0, i] = u_ff
-        out[1, i] = u
-        out[2, i] = u_dac
-        out[3, i] = w[5]
-        out[4, i] = w[1]
-        out[5, i] = w[6]
-        out[6, i] = w[2]
-        out[7, i] = w[3]
-        out[8, i] = w[4]
+        k = col + i
+        out[0, k] = u_ff
+        out[1, k] = u
+        out[2, k] = u_dac
+        out[3, k] = w[5]
+        out[4, k] = w[1]
+        out[5, k] = w[6]
+        out[6, k] = w[2]
+        out[7, k] = w[3]
+        out[8, k] = w[4]
     sc[3] = u_prev
     flags[1] = 1 if clamped else 0
 
@@ -274,7 +275,7 @@ def law_unsupported_reason(law: Any) -> str | None:
     target = linear_target(law)
     if target is None:
         return f"{type(law).__name__} is not a LinearControlLaw stepped by its discrete matrices"
-    if not isinstance(getattr(target, "_state", None), np.ndarray):
+    if not isinstance(getattr(target, "state", None), np.ndarray):
         return f"{type(target).__name__} has no discrete state vector"
     unknown = [c for c in target.measurement_channels if c not in _CHANNEL_INDEX]
     if unknown:
@@ -318,28 +319,25 @@ class _LawPlan:
     """The loop's laws as one block-diagonal system on [r, MEASUREMENT_CHANNELS] (rebuilt on change)."""
 
     key: tuple[Any, ...]  # (law, A, B, C, D) per law, held so that identities stay unique
-    a: FloatArray
-    b: FloatArray
-    c: FloatArray
-    d: FloatArray
+    ab: FloatArray  # [A B]
+    cd: FloatArray  # [C D]
     start: IntArray
+    x: FloatArray  # the laws' states, handed in and out around each frame
 
 
 def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan | None:
-    """The combined system of `laws` (the cached one when nothing changed), None if one has no compiled form."""
+    """The combined system of `laws` (the cached one when no law and no law's matrices changed —
+    `set_params` re-discretises into new arrays), None if one has no compiled form."""
     if cached is not None and len(cached.key) == 5 * len(laws):
-        same = True
+        key = cached.key
         for j, law in enumerate(laws):
-            if law is not cached.key[5 * j]:
-                same = False
+            if law is not key[5 * j]:
                 break
             quad = law.discrete_matrices()
-            key = cached.key
             if not (quad[0] is key[5 * j + 1] and quad[1] is key[5 * j + 2] and quad[2] is key[5 * j + 3]
                     and quad[3] is key[5 * j + 4]):
-                same = False
                 break
-        if same:
+        else:
             return cached
     if any(law_unsupported_reason(law) is not None for law in laws):
         return None
@@ -347,20 +345,18 @@ def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan | None:
     sizes = [int(m[0].shape[0]) for m in mats]
     start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     n_x = int(start[-1])
-    a = np.zeros((n_x, n_x))
-    b = np.zeros((n_x, _N_LAW_INPUTS))
-    c = np.zeros((len(laws), n_x))
-    d = np.zeros((len(laws), _N_LAW_INPUTS))
+    ab = np.zeros((n_x, n_x + _N_LAW_INPUTS))
+    cd = np.zeros((len(laws), n_x + _N_LAW_INPUTS))
     for j, (law, (aj, bj, cj, dj)) in enumerate(zip(laws, mats, strict=True)):
         s0, s1 = int(start[j]), int(start[j + 1])
         cols = [0] + [_CHANNEL_INDEX[ch] for ch in law.measurement_channels]
-        a[s0:s1, s0:s1] = aj
-        c[j, s0:s1] = cj[0]
+        ab[s0:s1, s0:s1] = aj
+        cd[j, s0:s1] = cj[0]
         for col_in, col in enumerate(cols):  # a channel read twice adds its columns
-            b[s0:s1, col] += bj[:, col_in]
-            d[j, col] += dj[0, col_in]
+            ab[s0:s1, n_x + col] += bj[:, col_in]
+            cd[j, n_x + col] += dj[0, col_in]
     key = tuple(x for law, quad in zip(laws, mats, strict=True) for x in (law, *quad))
-    return _LawPlan(key, a, b, c, d, start)
+    return _LawPlan(key, ab, cd, start, np.zeros(n_x))
 
 
 @dataclass
@@ -372,108 +368,167 @@ class _StagePlan:
     meas_c: FloatArray
     ab: FloatArray  # transposed
     ab_c: FloatArray
-    amp_row: FloatArray
-    conv: FloatArray
+    rows: FloatArray  # amplifier_unsaturated, applied_voltage, applied_voltage clamped
+    sc: FloatArray  # the kernel's sc, constants filled in
+    ch: FloatArray  # Coleman–Hodgdon rows, filled per frame
+
+
+def _stage_plan_current(plan: _StagePlan | None, view: Any) -> bool:
+    if plan is None:
+        return False
+    key = plan.key
+    return (key[0] is view.ab and key[1] is view.ab_clamped and key[2] is view.cd and key[3] is view.cd_clamped
+            and key[4] is view.amp_c and key[5] is view.amp_d and key[6] is view.ua_row
+            and key[7] is view.ua_row_clamped and key[8] is view.dac and key[9] is view.adc
+            and key[10] is view.force_adc and key[11] == len(view.nonlinearities))
+
+
+def _stage_plan(view: Any) -> _StagePlan:
+    key = (view.ab, view.ab_clamped, view.cd, view.cd_clamped, view.amp_c, view.amp_d, view.ua_row,
+           view.ua_row_clamped, view.dac, view.adc, view.force_adc, len(view.nonlinearities))
+    sc = np.zeros(22)
+    sc[10:14] = view.dac.kernel_constants()
+    sc[14:18] = view.adc.kernel_constants()
+    sc[18:22] = view.force_adc.kernel_constants() if view.force_adc is not None else (1.0, -1.0, 1.0, 1.0)
+    rows = np.ascontiguousarray(np.vstack([np.concatenate([view.amp_c, view.amp_d]), view.ua_row,
+                                           view.ua_row_clamped]))
+    return _StagePlan(
+        key, np.ascontiguousarray(view.cd[_MEAS_ROWS].T), np.ascontiguousarray(view.cd_clamped[_MEAS_ROWS].T),
+        np.ascontiguousarray(view.ab.T), np.ascontiguousarray(view.ab_clamped.T), rows, sc,
+        np.zeros((len(view.nonlinearities), 6)),
+    )
 
 
 class FusedRunner:
-    """Runs frames of one ClosedLoop through the compiled kernel (keeps the rebuilt-on-change plans)."""
+    """Runs frames of one ClosedLoop through the compiled kernel.
+
+    Keeps what does not change from frame to frame: the packed law and stage matrices (re-packed
+    only when a law's or the stage's matrices are new arrays, i.e. after a parameter change), the
+    kernel's constant and flag buffers, and zero disturbance frames."""
 
     def __init__(self) -> None:
         self._laws: _LawPlan | None = None
         self._stage: _StagePlan | None = None
         self._zeros: dict[int, FloatArray] = {}  # d_u = d_w = 0 frames (the kernel only reads them)
-
-    def _stage_plan(self, view: Any) -> _StagePlan:
-        key = (view.ab, view.ab_clamped, view.cd, view.cd_clamped, view.amp_c, view.dac, view.adc,
-               view.force_adc)
-        cached = self._stage
-        if cached is not None and all(x is y for x, y in zip(cached.key, key, strict=True)):
-            return cached
-        conv = np.zeros((3, 4))
-        conv[0] = view.dac.kernel_constants()
-        conv[1] = view.adc.kernel_constants()
-        conv[2] = view.force_adc.kernel_constants() if view.force_adc is not None else (1.0, -1.0, 1.0, 1.0)
-        plan = _StagePlan(
-            key, np.ascontiguousarray(view.cd[_MEAS_ROWS].T), np.ascontiguousarray(view.cd_clamped[_MEAS_ROWS].T),
-            np.ascontiguousarray(view.ab.T), np.ascontiguousarray(view.ab_clamped.T),
-            np.concatenate([view.amp_c, view.amp_d]), conv,
-        )
-        self._stage = plan
-        return plan
+        self._flags = np.zeros(11, dtype=np.int64)
 
     def run_frame(self, loop: ClosedLoop, n: int) -> LoopFrame | None:
         """One frame of `n` samples (the pending changes have already run), or None — with nothing
         touched — when an element of the loop has no compiled form (`unsupported_reason`)."""
         from nanopos_plant.loop import LoopFrame
 
+        out = np.empty((len(ROWS), n))
+        done = self._step(loop, n, out, 0, None)
+        if done is None:
+            return None
+        k0, traj, counts, fs = done
+        r_arr, v_arr, a_arr = traj
+        return LoopFrame(
+            k0=k0, t=np.arange(k0, k0 + n) / fs, r=r_arr, rdot=v_arr, rddot=a_arr,
+            u_ff=out[0], u=out[1], u_dac=out[2], applied_voltage=out[3], displacement=out[4],
+            true_displacement=out[5], force_voltage=out[6], charge=out[7], shunt_voltage=out[8],
+            dac_saturations=counts[0], amplifier_saturations=counts[1], adc_saturations=counts[2],
+        )
+
+    def run_into(
+        self, loop: ClosedLoop, n: int, record: FloatArray, at: int,
+    ) -> tuple[int, tuple[int, int, int]] | None:
+        """One frame written into columns at .. at + n - 1 of `record` (rows: r, rdot, rddot, then
+        ROWS); (k0, (DAC, amplifier, ADC saturations)), or None as `run_frame`."""
+        done = self._step(loop, n, record[3:], at, record)
+        if done is None:
+            return None
+        return done[0], done[2]
+
+    def _step(
+        self, loop: ClosedLoop, n: int, out: FloatArray, at: int, record: FloatArray | None,
+    ) -> tuple[int, Any, tuple[int, int, int], float] | None:
         stage = fused_stage(loop.stage)
         if stage is None:
             return None
         view = stage.kernel_view()
-        if any(type(nl) is not ColemanHodgdon for nl in view.nonlinearities):
-            return None
-        chs: tuple[ColemanHodgdon, ...] = view.nonlinearities  # type: ignore[assignment]
+        chs = view.nonlinearities
+        for nl in chs:
+            if type(nl) is not ColemanHodgdon:
+                return None
         laws = [linear_target(law) for law in loop.feedforward + loop.feedback]
-        if any(law is None for law in laws):
+        if None in laws:
             return None
         lp = _law_plan(laws, self._laws)
         if lp is None:
             return None
         self._laws = lp
-        sp = self._stage_plan(view)
+        sp = self._stage
+        if not _stage_plan_current(sp, view):
+            sp = self._stage = _stage_plan(view)
+        assert sp is not None
         k0 = view.k
-        r_arr, v_arr, a_arr = loop.trajectory.frame(k0, n)
-        lx = np.concatenate([law._state for law in laws]) if laws else np.zeros(0)
+        traj = loop.trajectory.frame(k0, n)
+        if record is not None:  # the record's r, rdot, rddot rows take the trajectory frame
+            record[0, at:at + n] = traj[0]
+            record[1, at:at + n] = traj[1]
+            record[2, at:at + n] = traj[2]
+            r = record[0, at:at + n]
+        else:
+            r = traj[0] if traj[0].flags.c_contiguous and traj[0].dtype == np.float64 else \
+                np.ascontiguousarray(traj[0], dtype=float)
+        lx = lp.x
+        start = lp.start
+        for j, law in enumerate(laws):
+            lx[start[j]:start[j + 1]] = law.state
         cached = view.measured
-        sc = np.empty(10)
-        sc[0], sc[1], sc[2], sc[3] = view.limit_v, view.inv_amp_gain, view.inv_sensor_gain, loop._u_prev
+        sc = sp.sc
+        sc[0] = view.limit_v
+        sc[1] = view.inv_amp_gain
+        sc[2] = view.inv_sensor_gain
+        sc[3] = loop._u_prev
         if cached is not None:
-            sc[4:] = (cached.displacement, cached.force_voltage, cached.charge, cached.shunt_voltage,
-                      cached.applied_voltage, cached.true_displacement)
-        flags = np.array([view.n_states, view.clamped, view.force_adc is not None, loop.computational_delay,
-                          cached is not None, len(loop.feedforward)], dtype=np.int64)
+            sc[4:10] = (cached.displacement, cached.force_voltage, cached.charge, cached.shunt_voltage,
+                        cached.applied_voltage, cached.true_displacement)
+        flags = self._flags
+        flags[:7] = (view.n_states, view.clamped, view.force_adc is not None, loop.computational_delay,
+                     cached is not None, len(loop.feedforward), at)
+        flags[7:] = 0
         n_meas = n - 1 if cached is not None else n  # a cached y_k0 was converted already
         fadc = view.force_adc
-        ext = self._zeros.get(n)
-        if ext is None:
-            ext = self._zeros[n] = np.zeros((2, n))
+        ext: FloatArray | None
         if view.input_disturbance is not None or view.output_disturbance is not None:
             ext = np.zeros((2, n))
-        if view.input_disturbance is not None:
-            ext[0] = [view.input_disturbance.value(k) for k in range(k0, k0 + n)]
-        if view.output_disturbance is not None:
-            ext[1] = [view.output_disturbance.value(k) for k in range(k0, k0 + n)]
-        ch = np.array([nl.kernel_constants() + nl.kernel_state() for nl in chs]) if chs else np.zeros((0, 6))
-        out = np.empty((len(ROWS), n))
-        counts = np.zeros(4, dtype=np.int64)
+            if view.input_disturbance is not None:
+                ext[0] = [view.input_disturbance.value(k) for k in range(k0, k0 + n)]
+            if view.output_disturbance is not None:
+                ext[1] = [view.output_disturbance.value(k) for k in range(k0, k0 + n)]
+        else:
+            ext = self._zeros.get(n)
+            if ext is None:
+                ext = self._zeros[n] = np.zeros((2, n))
+        assert ext is not None
+        ch = sp.ch
+        for c, nl in enumerate(chs):
+            ch[c] = nl.kernel_constants() + nl.kernel_state()  # type: ignore[attr-defined]
         _frame_kernel(
-            np.ascontiguousarray(r_arr, dtype=float), view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c,
-            sp.amp_row, view.ua_row, view.ua_row_clamped, sp.conv, sc, flags,
+            r, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
             view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
             fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
-            view.force_noise.draw(n), ext, ch, lp.a, lp.b, lp.c, lp.d, lx, lp.start, out, counts,
+            view.force_noise.draw(n), ext, ch, lp.ab, lp.cd, lx, start, out,
         )
         # hand the state back
         for j, law in enumerate(laws):
-            law._state = lx[lp.start[j]:lp.start[j + 1]].copy()
+            law.state = lx[start[j]:start[j + 1]]
         for c, nl in enumerate(chs):
-            nl.set_kernel_state(ch[c, 4], ch[c, 5])
+            nl.set_kernel_state(ch[c, 4], ch[c, 5])  # type: ignore[attr-defined]
         loop._u_prev = float(sc[3])
-        view.dac.saturations += int(counts[0])
-        view.adc.saturations += int(counts[1])
+        n_dac, n_adc, n_fadc, n_amp = int(flags[7]), int(flags[8]), int(flags[9]), int(flags[10])
+        view.dac.saturations += n_dac
+        view.adc.saturations += n_adc
         if fadc is not None:
-            fadc.saturations += int(counts[2])
-        last = StageSample(float(out[4, -1]), float(out[6, -1]), float(out[7, -1]), float(out[8, -1]),
-                           float(out[3, -1]), float(out[5, -1]))
-        stage.kernel_commit(n, bool(flags[1]), int(counts[3]), last)
-        done = getattr(loop.stage, "fused_frame_done", None) if loop.stage is not stage else None
-        if callable(done):
-            done(float(out[2, -1]))
-        return LoopFrame(
-            k0=k0, t=(k0 + np.arange(n)) / stage.sample_rate_hz, r=r_arr, rdot=v_arr, rddot=a_arr,
-            u_ff=out[0], u=out[1], u_dac=out[2], applied_voltage=out[3], displacement=out[4],
-            true_displacement=out[5], force_voltage=out[6], charge=out[7], shunt_voltage=out[8],
-            dac_saturations=int(counts[0]), amplifier_saturations=int(counts[3]),
-            adc_saturations=int(counts[1]),
-        )
+            fadc.saturations += n_fadc
+        e = at + n - 1
+        last = StageSample(float(out[4, e]), float(out[6, e]), float(out[7, e]), float(out[8, e]),
+                           float(out[3, e]), float(out[5, e]))
+        stage.kernel_commit(n, bool(flags[1]), n_amp, last)
+        if loop.stage is not stage:
+            done = getattr(loop.stage, "fused_frame_done", None)
+            if callable(done):
+                done(float(out[2, e]))
+        return k0, traj, (n_dac, n_amp, n_adc), stage.sample_rate_hz

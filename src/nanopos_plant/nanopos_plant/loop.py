@@ -81,6 +81,10 @@ class LoopFrame:
 LoopRecord = LoopFrame
 """A whole run: the frames of `ClosedLoop.run` back to back."""
 
+# the arrays of a record besides t, in the order the fused runner writes them (fast_loop.ROWS after r)
+_RECORD_ROWS = ("r", "rdot", "rddot", "u_ff", "u", "u_dac", "applied_voltage", "displacement",
+                "true_displacement", "force_voltage", "charge", "shunt_voltage")
+
 
 class ClosedLoop:
     """Composes a stage, a trajectory and control laws into the per-sample loop.
@@ -172,29 +176,56 @@ class ClosedLoop:
             return f"the compiled loop is unavailable: {err}"
         return fast_loop.unsupported_reason(self)
 
-    def run_frame(self, n: int | None = None) -> LoopFrame:
-        """Step `n` (default frame_size) samples and return them."""
+    def _start_frame(self, n: int | None) -> int:
+        """Run the pending changes; the frame's length."""
         pending, self._pending = self._pending, []
         for change in pending:
             change()
         n = self.frame_size if n is None else int(n)
         if n < 1:
             raise ValueError(f"a frame needs n >= 1 samples, got {n}")
-        if self.compiled:
-            if self._fused is None:
-                try:
-                    from nanopos_plant.fast_loop import FusedRunner
-                except ImportError:  # numba missing: stay on the Python path
-                    self._fused = False
-                else:
-                    self._fused = FusedRunner()
-            if self._fused:
-                frame: LoopFrame | None = self._fused.run_frame(self, n)  # None: no compiled form
-                if frame is not None:
-                    self.last_frame_compiled = True
-                    return frame
+        return n
+
+    def _runner(self) -> Any:
+        """The fused frame runner, or None (compiled=False, or numba missing)."""
+        if not self.compiled:
+            return None
+        if self._fused is None:
+            try:
+                from nanopos_plant.fast_loop import FusedRunner
+            except ImportError:  # numba missing: stay on the Python path
+                self._fused = False
+            else:
+                self._fused = FusedRunner()
+        return self._fused or None
+
+    def run_frame(self, n: int | None = None) -> LoopFrame:
+        """Step `n` (default frame_size) samples and return them."""
+        n = self._start_frame(n)
+        runner = self._runner()
+        if runner is not None:
+            frame: LoopFrame | None = runner.run_frame(self, n)  # None: no compiled form
+            if frame is not None:
+                self.last_frame_compiled = True
+                return frame
         self.last_frame_compiled = False
         return self._run_frame_python(n)
+
+    def _run_frame_into(self, record: FloatArray, at: int, n: int) -> tuple[int, tuple[int, int, int]]:
+        """run_frame(n) written into columns at .. at + n - 1 of `record` (rows _RECORD_ROWS);
+        (k0, (DAC, amplifier, ADC saturations))."""
+        n = self._start_frame(n)
+        runner = self._runner()
+        if runner is not None:
+            done: tuple[int, tuple[int, int, int]] | None = runner.run_into(self, n, record, at)
+            if done is not None:
+                self.last_frame_compiled = True
+                return done
+        self.last_frame_compiled = False
+        frame = self._run_frame_python(n)
+        for j, name in enumerate(_RECORD_ROWS):
+            record[j, at:at + n] = getattr(frame, name)
+        return frame.k0, (frame.dac_saturations, frame.amplifier_saturations, frame.adc_saturations)
 
     def _run_frame_python(self, n: int) -> LoopFrame:
         stage = self.stage
@@ -229,7 +260,7 @@ class ClosedLoop:
         after = stage.counters()
         return LoopFrame(
             k0=k0,
-            t=(k0 + np.arange(n)) / stage.sample_rate_hz,
+            t=np.arange(k0, k0 + n) / stage.sample_rate_hz,
             r=r_arr,
             rdot=v_arr,
             rddot=a_arr,
@@ -248,13 +279,30 @@ class ClosedLoop:
         )
 
     def run(self, n_samples: int) -> LoopRecord:
-        """Run whole frames (the last one shorter if needed) for `n_samples` samples."""
+        """Run whole frames (the last one shorter if needed) for `n_samples` samples.
+
+        The frames are written straight into the record's arrays (the same numbers as
+        `LoopFrame.concatenate` of the `run_frame` frames, without a LoopFrame per frame)."""
         if n_samples < 1:
             raise ValueError(f"n_samples must be >= 1, got {n_samples}")
-        frames = []
-        left = n_samples
-        while left > 0:
-            m = min(self.frame_size, left)
-            frames.append(self.run_frame(m))
-            left -= m
-        return LoopFrame.concatenate(frames)
+        record = np.empty((len(_RECORD_ROWS), n_samples))
+        starts: list[tuple[int, int, int]] = []  # (at, n, k0) per frame
+        dac = amp = adc = 0
+        at = 0
+        while at < n_samples:
+            m = min(self.frame_size, n_samples - at)
+            k0, (d, a, c) = self._run_frame_into(record, at, m)
+            starts.append((at, m, k0))
+            dac, amp, adc = dac + d, amp + a, adc + c
+            at += m
+        fs = self.stage.sample_rate_hz
+        k_first = starts[0][2]
+        if all(k0 == k_first + at for at, _, k0 in starts):
+            t = np.arange(k_first, k_first + n_samples) / fs
+        else:  # a change reset the sample counter between frames
+            t = np.empty(n_samples)
+            for at, m, k0 in starts:
+                t[at:at + m] = np.arange(k0, k0 + m) / fs
+        values = dict(zip(_RECORD_ROWS, record, strict=True))
+        return LoopFrame(k0=k_first, t=t, dac_saturations=dac, amplifier_saturations=amp,
+                         adc_saturations=adc, **values)

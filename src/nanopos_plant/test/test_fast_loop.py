@@ -285,3 +285,66 @@ def test_ports_and_hooked_stage_wrappers_run_fused_with_the_same_numbers(hook: b
     assert fused.stage.last == pytest.approx(python.stage.last, rel=1e-12)  # type: ignore[attr-defined]  # rounding
     if not hook:
         assert "Guard" in (fused.compiled_unsupported_reason() or "")
+
+
+def test_law_state_property_copies_and_checks_the_shape() -> None:
+    law = DampingIntegral(DampingIntegralParams(6.68e4 / UM, 2150.0), FS)
+    n = law.discrete_matrices()[0].shape[0]
+    x = np.arange(1.0, n + 1.0)
+    law.state = x
+    x[0] = -7.0  # the law took a copy
+    got = law.state
+    np.testing.assert_array_equal(got, np.arange(1.0, n + 1.0))
+    got[0] = 99.0  # and hands out a copy
+    assert law.state[0] == 1.0
+    with pytest.raises(ValueError, match=rf"state must have shape \({n},\)"):
+        law.state = np.zeros(n + 1)
+    law.reset()
+    np.testing.assert_array_equal(law.state, np.zeros(n))
+
+
+def test_run_writes_the_frames_of_run_frame() -> None:
+    from nanopos_plant import fast_loop
+    from nanopos_plant.loop import _RECORD_ROWS
+
+    assert _RECORD_ROWS[3:] == fast_loop.ROWS  # the record rows the runner writes
+    by_frame, whole = _loop(True, frame_size=100), _loop(True, frame_size=100)
+    expected = LoopFrame.concatenate([by_frame.run_frame(n) for n in (100, 100, 100, 50)])
+    got = whole.run(350)  # the last frame shorter
+    assert whole.last_frame_compiled
+    for name in ARRAYS + ("r", "rdot", "rddot", "t"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    assert (got.k0, got.dac_saturations, got.amplifier_saturations, got.adc_saturations) == (
+        expected.k0, expected.dac_saturations, expected.amplifier_saturations, expected.adc_saturations)
+    # inside one run: a reset and a Python frame before frame 1, fused again from frame 2
+    mixed, python = _loop(True, frame_size=100), _loop(False, frame_size=100)
+
+    def before_frame_1() -> None:
+        mixed.reset()
+        mixed.compiled = False
+        mixed.schedule(lambda: setattr(mixed, "compiled", True))
+
+    mixed.schedule(lambda: mixed.schedule(before_frame_1))  # runs before frame 0, schedules for frame 1
+    rec = mixed.run(300)
+    assert mixed.last_frame_compiled
+    head = python.run(100)
+    python.reset()
+    expected = LoopFrame.concatenate([head, python.run(200)])
+    _assert_same(rec, expected)
+    np.testing.assert_array_equal(rec.t, np.concatenate([np.arange(100), np.arange(200)]) / FS)
+
+
+def test_packed_matrices_are_reused_until_a_law_or_the_stage_changes() -> None:
+    loop = _loop(True, frame_size=50)
+    loop.run_frame()
+    runner = loop._fused
+    laws, stage = runner._laws, runner._stage
+    loop.run_frame()
+    assert runner._laws is laws and runner._stage is stage  # nothing changed: nothing re-packed
+    loop.schedule(partial(loop.feedback[0].set_params, DampingIntegralParams(4e4 / UM, 2150.0)))
+    loop.run_frame()
+    assert runner._laws is not laws and runner._stage is stage
+    laws = runner._laws
+    loop.schedule(lambda: loop.stage.set_filter(2, 3000.0, which="reconstruction"))
+    loop.run_frame()
+    assert runner._laws is laws and runner._stage is not stage

@@ -175,16 +175,16 @@ def test_triangle_table_gives_the_evaluated_values(args: tuple[float, ...], leng
     scales = (float(np.max(np.abs(r_all))), slopes[0], slopes[1])
     # later periods, wrapping frames, frames longer than the table, negative k
     for k0, n in ((length - 40, 100), (123_456, 3000), (10**7 + 17, 2 * length + 5), (-555, 300)):
-        got = tr.frame(k0, n)
-        t = tr.times(k0, n)
-        want = tr.evaluate(t)
-        far = _knot_distance(tr, t) > 1e-9 * tr.period
+        table_frame = tr.frame(k0, n)
+        times = tr.times(k0, n)
+        direct = tr.evaluate(times)
+        far = _knot_distance(tr, times) > 1e-9 * tr.period
         for j in range(3):
             # evaluate rounds t_k mod tau_p to ~eps * t_k (the table indexes k mod its length
             # exactly): values differ by that time error times the next derivative, plus rounding
-            tol = 16 * np.finfo(float).eps * ((abs(t).max() + tr.period) * slopes[j] + scales[j])
+            tol = 16 * np.finfo(float).eps * ((abs(times).max() + tr.period) * slopes[j] + scales[j])
             sel = far if j >= nd else np.ones(n, bool)  # the n_d-th derivative jumps at a knot
-            assert np.max(np.abs(got[j] - want[j])[sel], initial=0.0) <= tol, (k0, j)
+            assert np.max(np.abs(table_frame[j] - direct[j])[sel], initial=0.0) <= tol, (k0, j)
     # frames are fresh arrays: writing one changes neither the table nor the next frame
     r, _, _ = tr.frame(5, 10)
     r[:] = 1.0

@@ -63,6 +63,20 @@ class LinearControlLaw(ABC):
         """(A, B, C, D) of the law discretised at the sample rate (the fused loop uses these)."""
         return self._a, self._b, self._c, self._d
 
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """The discrete state x_k of the law (a copy; the fused loop reads it before a frame)."""
+        return self._state.copy()
+
+    @state.setter
+    def state(self, value: NDArray[np.float64]) -> None:
+        """Set x_k (copied); its shape must be (n,) with n the order of `discrete_matrices()`."""
+        x = np.array(value, dtype=float)
+        n = self._a.shape[0]
+        if x.shape != (n,):
+            raise ValueError(f"{type(self).__name__}.state must have shape ({n},), got {x.shape}")
+        self._state = x
+
     def _rebuild(self) -> None:
         sys = control.ss(self.controller_lti())
         n_inputs = 1 + len(self.measurement_channels)
