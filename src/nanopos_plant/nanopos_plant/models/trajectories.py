@@ -111,9 +111,8 @@ class ModifiedTriangle(Trajectory):
         self._poly = self._fit_polynomial()
         # the polynomial piece and its two derivatives, highest power first, derived once (Horner)
         if self._poly is not None:
-            self._pieces: tuple[FloatArray, FloatArray, FloatArray] | None = (
-                self._poly.coef[::-1].copy(), self._poly.deriv(1).coef[::-1].copy(),
-                self._poly.deriv(2).coef[::-1].copy())
+            self._pieces: tuple[FloatArray, FloatArray, FloatArray] | None = tuple(  # type: ignore[assignment]
+                np.array(p.coef[::-1], dtype=float) for p in (self._poly, self._poly.deriv(1), self._poly.deriv(2)))
         else:
             self._pieces = None
         self._table_len = self._table_length()
