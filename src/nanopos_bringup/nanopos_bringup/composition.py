@@ -8,17 +8,21 @@ feed-forward → feedback → plant) and steps it frame by frame: run_frame, pub
 frame, /clock and the loop statistics, answer pending callbacks (parameter services, stage
 events), and apply accepted parameter changes at the frame boundary.
 
-`run_frame` of the kernel holds the per-sample Python loop; a compiled fast path can replace it
-without changing this module, which only sees frames.
+Each frame the loop steps the bare SimulatedStage and the laws themselves (not their ports), so
+the kernel's compiled fast path runs; while a fault, a `saturate` limit or the safe state is on,
+the stage's GuardedStage is stepped instead (per sample, Python path) — see
+`GuardedStage.loop_stage`. After a frame the stage checks it (non-finite samples of an unguarded
+frame, stuck sensor); when the stage leaves its safe state the laws restart from rest (reset).
 """
 from __future__ import annotations
 
 import importlib
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import ModuleType
 from typing import Any, cast
 
+import numpy as np
 from rclpy.duration import Duration
 from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
 
@@ -119,19 +123,33 @@ class ComposedLoop:
             self.stage.require(controller.stage_requirements())
             controller.on_requirements = self._requirements_callback(controller)
         self.stage.frame_boundary()  # the requirements are in force from sample 0 on
-        feedforward = [c.port for c in self.controllers if c.binding.role == "feedforward"]
-        feedback = [c.port for c in self.controllers if c.binding.role != "feedforward"]
+        self._feedforward_ports = [c.port for c in self.controllers if c.binding.role == "feedforward"]
+        self._feedback_ports = [c.port for c in self.controllers if c.binding.role != "feedforward"]
         publishers = [c for c in self.controllers if c.binding.role != "feedforward"] or self.controllers
         self._actuation_node = publishers[0] if publishers else None
-        # GuardedStage offers the SimulatedStage interface the loop uses, with the safe-output hook
-        guarded = cast(SimulatedStage, self.stage.stage)
-        self.loop = ClosedLoop(guarded, self.trajectory.trajectory, feedforward=feedforward,
-                               feedback=feedback, computational_delay=int(self.stage._applied["computational_delay"]),
-                               frame_size=n)
+        self.loop = ClosedLoop(self.stage.kernel, self.trajectory.trajectory, feedforward=self._feedforward_ports,
+                               feedback=self._feedback_ports,
+                               computational_delay=int(self.stage._applied["computational_delay"]), frame_size=n)
+        self.trajectory.trajectory.on_reject.append(lambda reason, count: self.stage.guard.reject(reason, count))
+        self.stage.on_recover.append(self._restart_laws)
         self._amplifier_gain = float(self.stage.kernel.chain.amplifier.gain)
         for controller in self.controllers:
             controller.sample_index = lambda: self.loop.k
         self.stage.statistics.mode = "composed" if self.controllers else "open_loop"
+
+    def _restart_laws(self) -> None:
+        """Leaving the safe state: the laws start from rest (their state ran on while the output was held)."""
+        for port in self._feedforward_ports + self._feedback_ports:
+            port.reset()
+
+    def _bind_frame(self) -> None:
+        """What the loop steps this frame: the stage or its guard, and each law itself (its port's
+        current law), so that the compiled fast path sees the kernels' own types."""
+        from nanopos_control.nodes.controller import LawPort
+
+        self.loop.stage = cast(SimulatedStage, self.stage.guard.loop_stage())
+        self.loop.feedforward = [p.law if type(p) is LawPort else p for p in self._feedforward_ports]
+        self.loop.feedback = [p.law if type(p) is LawPort else p for p in self._feedback_ports]
 
     def _requirements_callback(self, controller: NanoposNode) -> Any:
         def forward(requirements: dict[str, Any]) -> None:
@@ -157,9 +175,16 @@ class ComposedLoop:
     def step_frame(self, n: int | None = None) -> tuple[LoopFrame, float]:
         """Apply pending changes, run one frame and publish it; returns the frame and its compute time."""
         self.frame_boundary()
+        self._bind_frame()
         start = time.perf_counter()
         frame = self.loop.run_frame(n)
         compute = time.perf_counter() - start
+        guarded = self.loop.stage is not self.stage.kernel
+        self.stage.check_frame(frame.displacement, frame.applied_voltage, frame.u, guarded=guarded)
+        if guarded:  # the DAC got the guard's command (safe ramp, saturate limit), not the laws' u
+            commands = self.stage.guard.take_commands()
+            if len(commands) == frame.n:
+                frame = replace(frame, u_dac=np.asarray(commands, dtype=np.float64))
         self.publish(frame)
         return frame, compute
 

@@ -15,7 +15,7 @@ This node supervises them and exits with the stage's exit code once the stage st
 (duration_s reached), or stops them all on SIGINT/SIGTERM.
 
 Parameters of the loop node:
-  nodes             string[]  nodes of the loop (default [stage, trajectory, di_controller])
+  nodes             string[]  nodes of the loop (default [stage, trajectory, di_controller]; read-only)
   duration_s        s         simulated time to run; 0 = until stopped; when reached, exit 0
   real_time_factor  -         0 = as fast as possible; 1 = simulated time keeps pace with the wall
   mode              composed | distributed (read-only)
@@ -41,7 +41,8 @@ from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec
 MODES = ("composed", "distributed")
 DRAIN_PERIOD_S = 0.003  # ready callbacks (parameter services, events, /clock) are run this often
 LOOP_SPECS = [
-    ParameterSpec("nodes", ["stage", "trajectory", "di_controller"], "nodes of the loop, by executable name"),
+    ParameterSpec("nodes", ["stage", "trajectory", "di_controller"], "nodes of the loop, by executable name",
+                  read_only=True),
     ParameterSpec("duration_s", 0.0, "simulated time to run (0 = until stopped)", "s", 0.0, 1e6),
     ParameterSpec("real_time_factor", 0.0, "pace of simulated time against the wall (0 = as fast as possible)",
                   "-", 0.0, 1e3),

@@ -4,11 +4,37 @@ Run alone (`nanopos run nanopos_plant stage`) it owns the loop of the distribute
 sample k it publishes y_k (a 1-sample frame on /<axis>/lockstep/measurement), waits for u_k from
 the controller process(es) on /<axis>/lockstep/actuation, advances the stage, and every
 `frame_size` samples publishes its frame, /clock and the loop statistics, and applies pending
-parameter changes and stage events. If no u_k arrives within `actuation_timeout_s` (a controller
-died), the watchdog ramps the actuator command to 0 V at `safe_ramp_rate_v_per_s`, holds it there
-(stepping stops once at 0 V), and says so in the loop statistics, on /diagnostics and in the log;
-the event `fault_clear` resumes the lockstep. In the composed mode the loop node
-(nanopos_bringup) creates this same node in its process and steps the kernel itself.
+parameter changes and stage events. In the composed mode the loop node (nanopos_bringup) creates
+this same node in its process and steps the kernel itself.
+
+Safe state. The actuator command is ramped to 0 V at `safe_ramp_rate_v_per_s` and held there; the
+loop statistics (`safe_state`, `watchdog_trips`), /diagnostics (ERROR with the reason), the log
+and /<axis>/stage_events say so. Causes and how the loop leaves the safe state:
+- watchdog (distributed mode): no u_k within `actuation_timeout_s` (a controller died or stalled).
+  The stage ramps to 0 V on its own, then stops stepping and keeps offering the y_k the
+  controllers did not answer. When they answer again it replays the samples they missed (their
+  outputs are discarded, so their state follows the stage) and resumes the lockstep;
+- non-finite data: a NaN or Inf in a measurement, a reference or a u_k is rejected (counted in
+  `rejected_samples`; the controllers get the last finite value instead). The loop runs on at 0 V
+  and leaves the safe state after the first whole frame with finite data;
+- the event `safe_state`: held until the event `fault_clear`.
+Leaving the safe state, the command ramps from 0 V to the controllers' output at the same rate
+(no step); in the composed mode the control laws restart from rest (reset) first.
+
+Faults and events (service /<axis>/request_stage_event, or the `scheduled_events` parameter; an
+event takes effect at the next frame boundary, the reply names that sample):
+  payload_on, payload_off     attach / remove the payload (Tables 5.1, 6.1)
+  input_disturbance VALUE     constant d_u of VALUE V (0 clears)
+  output_disturbance VALUE    constant d_w of VALUE m (0 clears)
+  fault_sensor_nan            the displacement sensor reads NaN (rejected: safe state)
+  fault_sensor_stuck          the displacement sensor holds its present reading
+  saturate VALUE              the actuator command saturates at +-VALUE V (u_a scale) before the
+                              DAC (a DAC whose range shrank); counted as DAC saturations
+  safe_state                  enter the safe state
+  fault_clear                 clear the sensor faults and `saturate`, leave the safe state
+A stuck sensor is detected, whatever its cause: when the displacement reading stays exactly
+constant for `stuck_window_s` while the applied voltage moves by more than `stuck_voltage_span_v`,
+the node warns (diagnostics WARN, log, stage event `sensor_stuck`).
 
 Topics (axis namespace, see topics.py):
   publishes  /<axis>/measurement         nanopos_msgs/StageMeasurementFrame, every frame_size samples
@@ -16,24 +42,32 @@ Topics (axis namespace, see topics.py):
              /<axis>/loop_statistics     nanopos_msgs/LoopStatistics, once per frame
              /<axis>/stage_events        nanopos_msgs/StageEvent
              /<axis>/lockstep/measurement  1-sample StageMeasurementFrame (distributed mode)
-  subscribes /<axis>/lockstep/actuation    1-sample ActuationFrame (distributed mode)
-Service:     /<axis>/request_stage_event nanopos_msgs/RequestStageEvent — payload_on, payload_off,
-             input_disturbance (value: constant d_u in V, 0 clears), output_disturbance (value:
-             constant d_w in m, 0 clears), safe_state, fault_clear. An event takes effect at the next
-             frame boundary; the reply names that sample.
+             /diagnostics                status once per second
+  subscribes /<axis>/lockstep/actuation    1-sample ActuationFrame (distributed mode); u_k for a
+                                           sample already done (stale, a repeat) or not yet asked
+                                           for (ahead) is dropped and counted (diagnostics values)
+Service:     /<axis>/request_stage_event nanopos_msgs/RequestStageEvent (events above)
 Parameters:  `base_specs()` and `preset_specs()` below; `nanopos param describe /stage` lists them
-             with units and ranges. preset, sample_rate_hz, frame_size, seed, amplifier_limit_v,
-             computational_delay, lockstep_sources and axis are read-only (structural).
+             with units and ranges. `preset` is a thesis preset name or the path of a stage YAML
+             file (nanopos_plant.models.stage_file; a hysteresis the file declares is on by
+             default, `hysteresis_set: file`). preset, sample_rate_hz, frame_size, seed,
+             amplifier_limit_v, computational_delay, lockstep_sources, scheduled_events and axis
+             are read-only (structural). `scheduled_events` entries are "AT_S:EVENT[:VALUE]"
+             (e.g. "0.1:payload_off"): applied at the boundary of the frame that contains t = AT_S.
+No path is opened and nothing is executed from a message or service request: the stage file comes
+from the `preset` parameter only, and events are names checked against the list above.
 """
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import replace
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
 import rclpy
+from numpy.typing import NDArray
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -44,28 +78,39 @@ from nanopos_msgs.srv import RequestStageEvent
 from nanopos_plant.models.creep import Creep, CreepParams
 from nanopos_plant.models.disturbances import ConstantDisturbance
 from nanopos_plant.models.hysteresis import ColemanHodgdon, table_2_1_names, table_2_1_params
-from nanopos_plant.models.presets import StagePreset, get_preset, preset_names
-from nanopos_plant.models.samples import StageSample
+from nanopos_plant.models.presets import StagePreset
+from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, StageSample
 from nanopos_plant.models.signal_chain import FilterConfig, ShuntConfig, StageConfig
 from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage, StageCounters
+from nanopos_plant.models.stage_file import StageDefinition, resolve_stage
 from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
 
-EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear")
+EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear",
+          "fault_sensor_nan", "fault_sensor_stuck", "saturate")
 # stage parameters a control law may require (law.stage_requirements() keys, identical names)
 REQUIREMENT_PARAMETERS = ("filter_order", "filter_cutoff_hz", "shunt_inductance_h", "shunt_resistance_ohm",
                           "sensor_noise_density", "payload_on")
 _DYNAMIC = ("filter_order", "filter_cutoff_hz", "sensor_noise_density", "shunt_inductance_h",
             "shunt_resistance_ohm", "payload_on", "hysteresis_enabled", "hysteresis_set", "creep_enabled",
             "creep_fractions", "creep_time_constants_s")
+FILE_HYSTERESIS = "file"  # hysteresis_set: the Coleman-Hodgdon parameters of the stage file
+# safe-state causes
+CAUSE_EVENT, CAUSE_WATCHDOG, CAUSE_DATA = "event", "watchdog", "data"
+MAX_BACKLOG = 200_000  # samples kept for the controllers to catch up after a watchdog trip
+
+
+def one_line(error: BaseException) -> str:
+    """The message of `error` on one line (YAML errors span several)."""
+    return " ".join(str(error).split())
 
 
 def base_specs() -> list[ParameterSpec]:
     """Parameters whose defaults do not depend on the preset."""
     return [
         ParameterSpec("axis", "x", "axis namespace of the topics (/<axis>/measurement ...)", read_only=True),
-        ParameterSpec("preset", "table_3_1", "thesis stage preset (modal model, signal chain, fs)",
-                      read_only=True, choices=preset_names()),
+        ParameterSpec("preset", "table_3_1", "thesis stage preset name (modal model, signal chain, fs), or the "
+                      "path of a stage YAML file", read_only=True),
         ParameterSpec("seed", 0, "seed of every noise stream (converter ENOB noise, sensor, force)", "",
                       0, 2**31 - 1, read_only=True),
         ParameterSpec("frame_size", 100, "samples per published frame N", "samples", 1, 100000, read_only=True),
@@ -78,13 +123,15 @@ def base_specs() -> list[ParameterSpec]:
         ParameterSpec("actuation_timeout_s", 2.0, "distributed mode: watchdog on the wait for u_k",
                       "s", 1e-3, 600.0),
         ParameterSpec("safe_ramp_rate_v_per_s", 1000.0, "ramp rate of the actuator command to 0 V in the "
-                      "safe state", "V/s", 1.0, 1e9),
+                      "safe state (and back to the controllers' output after it)", "V/s", 1.0, 1e9),
         ParameterSpec("lockstep_sources", 1, "distributed mode: number of controller processes whose u_k "
                       "are summed each sample", "", 1, 16, read_only=True),
-        ParameterSpec("hysteresis_enabled", False, "Coleman-Hodgdon hysteresis as input disturbance d_u "
-                      "(2.1), (2.34)-(2.36)"),
-        ParameterSpec("hysteresis_set", "5um_5hz", "Table 2.1 parameter set of the hysteresis",
-                      choices=table_2_1_names()),
+        ParameterSpec("scheduled_events", [""], "stage events at simulated times, entries AT_S:EVENT[:VALUE] "
+                      f"(events: {', '.join(EVENTS)})", read_only=True),
+        ParameterSpec("stuck_window_s", 0.01, "stuck-sensor detection: time the displacement reading must stay "
+                      "exactly constant", "s", 1e-6, 100.0),
+        ParameterSpec("stuck_voltage_span_v", 1.0, "stuck-sensor detection: the applied voltage must move by more "
+                      "than this within the window", "V", 1e-6, 1e4),
         ParameterSpec("creep_enabled", False, "linear creep model (C.4) as input disturbance d_u"),
         ParameterSpec("creep_fractions", [0.05], "final relative creep k_0/k_i of each element (C.4); "
                       "choice, the thesis gives no numbers for these stages", "-", 0.0, 10.0),
@@ -93,10 +140,15 @@ def base_specs() -> list[ParameterSpec]:
     ]
 
 
-def preset_specs(preset: StagePreset) -> list[ParameterSpec]:
-    """Parameters whose defaults come from the preset's chapter set-up."""
+def preset_specs(definition: StageDefinition | StagePreset) -> list[ParameterSpec]:
+    """Parameters whose defaults come from the preset's (or stage file's) chapter set-up."""
+    if isinstance(definition, StagePreset):
+        definition = StageDefinition(preset=definition)
+    preset = definition.preset
     chain = preset.config.chain
     filt = chain.anti_aliasing or chain.reconstruction or FilterConfig()
+    sets = table_2_1_names() + ((FILE_HYSTERESIS,) if definition.hysteresis is not None else ())
+    from_file = definition.hysteresis is not None
     return [
         ParameterSpec("sample_rate_hz", float(preset.sample_rate_hz), "loop sample rate fs (default: the "
                       "preset's chapter)", "Hz", 1.0, 10e6, read_only=True),
@@ -112,6 +164,10 @@ def preset_specs(preset: StagePreset) -> list[ParameterSpec]:
                       "L = R = 0: no shunt", "H", 0.0, 100.0),
         ParameterSpec("shunt_resistance_ohm", 0.0, "series shunt resistance R (3.36)", "Ohm", 0.0, 1e9),
         ParameterSpec("payload_on", bool(preset.config.payload_on), "payload attached (Tables 5.1, 6.1)"),
+        ParameterSpec("hysteresis_enabled", from_file, "Coleman-Hodgdon hysteresis as input disturbance d_u "
+                      "(2.1), (2.34)-(2.36)"),
+        ParameterSpec("hysteresis_set", FILE_HYSTERESIS if from_file else "5um_5hz", "parameter set of the "
+                      "hysteresis: a Table 2.1 row, or 'file' for the stage file's own", choices=sets),
     ]
 
 
@@ -134,9 +190,12 @@ def _shunt(values: Mapping[str, Any]) -> ShuntConfig | None:
     return ShuntConfig(inductance, resistance).validated()
 
 
-def stage_config(values: Mapping[str, Any]) -> StageConfig:
-    """The StageConfig the parameter values describe (raises ValueError naming the field)."""
-    preset = get_preset(str(values["preset"]))
+def stage_config(values: Mapping[str, Any], preset: StagePreset | None = None) -> StageConfig:
+    """The StageConfig the parameter values describe (raises ValueError naming the field).
+
+    `preset` is the resolved `values["preset"]` (resolved here when not given)."""
+    if preset is None:
+        preset = resolve_stage(str(values["preset"])).preset
     cfg = preset.config
     filt = _filter(values)
     shunt = _shunt(values)
@@ -144,7 +203,8 @@ def stage_config(values: Mapping[str, Any]) -> StageConfig:
         raise ValueError(f"shunt_inductance_h/shunt_resistance_ohm: preset {preset.name} has no charge model "
                          "(C_p, alpha) for a shunt (3.36)")
     if values["payload_on"] and cfg.payload_model is None:
-        raise ValueError(f"payload_on: preset {preset.name} has no payload model (only table_5_1_*, table_6_1_*)")
+        raise ValueError(f"payload_on: preset {preset.name} has no payload model (only table_5_1_*, table_6_1_* "
+                         "or a stage file with payload_modes)")
     chain = replace(
         cfg.chain, reconstruction=filt, anti_aliasing=filt, shunt=shunt,
         amplifier=replace(cfg.chain.amplifier, limit_v=float(values["amplifier_limit_v"])),
@@ -152,12 +212,23 @@ def stage_config(values: Mapping[str, Any]) -> StageConfig:
     return replace(cfg, chain=chain, payload_on=bool(values["payload_on"])).validated()
 
 
-def input_nonlinearities(values: Mapping[str, Any], dc_gain: float) -> list[InputNonlinearity]:
-    """Hysteresis (2.1) against the stage's linear gain (2.34) and creep (C.4), as enabled."""
+def input_nonlinearities(values: Mapping[str, Any], dc_gain: float, file_hysteresis: Any = None
+                         ) -> list[InputNonlinearity]:
+    """Hysteresis (2.1) against the stage's linear gain (2.34) and creep (C.4), as enabled.
+
+    `file_hysteresis` (ColemanHodgdonParams) is the stage file's, used with hysteresis_set 'file'
+    (its own linear_gain when the file gives one, else the stage's)."""
     out: list[InputNonlinearity] = []
     if values["hysteresis_enabled"]:
-        # the row's loop shape moved onto this stage (2.34), not the ch. 2 stage's gain
-        out.append(ColemanHodgdon(table_2_1_params(str(values["hysteresis_set"])).on_stage(dc_gain)))
+        name = str(values["hysteresis_set"])
+        if name == FILE_HYSTERESIS:
+            if file_hysteresis is None:
+                raise ValueError("hysteresis_set 'file': the stage has no hysteresis section")
+            params = (file_hysteresis if file_hysteresis.linear_gain is not None
+                      else file_hysteresis.with_linear_gain(dc_gain))
+        else:
+            params = table_2_1_params(name).on_stage(dc_gain)  # the row's loop shape on this stage (2.34)
+        out.append(ColemanHodgdon(params))
     if values["creep_enabled"]:
         fractions, taus = tuple(values["creep_fractions"]), tuple(values["creep_time_constants_s"])
         if len(fractions) != len(taus):
@@ -167,60 +238,261 @@ def input_nonlinearities(values: Mapping[str, Any], dc_gain: float) -> list[Inpu
     return out
 
 
+# -- scheduled events ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScheduledEvent:
+    """A stage event at a simulated time, applied at the boundary of the frame containing it."""
+
+    at_s: float
+    event: str
+    value: float
+    sample: int  # the frame boundary it applies at
+
+    @property
+    def entry(self) -> str:
+        return f"{self.at_s:g}:{self.event}:{self.value:g}"
+
+
+def check_event(event: str, value: float) -> None:
+    """Raise ValueError if `event` with `value` is not a stage event this node performs."""
+    if event not in EVENTS:
+        raise ValueError(f"unknown event {event!r}; known: {', '.join(EVENTS)}")
+    if not math.isfinite(value):
+        raise ValueError(f"{event}: value must be finite, got {value}")
+    if event == "saturate" and not value > 0:
+        raise ValueError(f"saturate needs VALUE > 0 (the command limit in V), got {value:g}")
+
+
+def parse_scheduled_events(entries: Sequence[str], sample_rate_hz: float, frame_size: int) -> list[ScheduledEvent]:
+    """Parse `scheduled_events` entries "AT_S:EVENT[:VALUE]" (blank entries are skipped), in time order.
+
+    The event at t applies at the boundary of the frame containing sample round(t fs): sample
+    N floor(round(t fs) / N). A bad entry raises ValueError naming it."""
+    out = []
+    for index, raw in enumerate(entries):
+        text = str(raw).strip()
+        if not text:
+            continue
+        where = f"scheduled_events[{index}] {text!r}"
+        parts = text.split(":")
+        if len(parts) not in (2, 3):
+            raise ValueError(f"{where}: expected AT_S:EVENT or AT_S:EVENT:VALUE")
+        try:
+            at_s = float(parts[0])
+            value = float(parts[2]) if len(parts) == 3 else 0.0
+        except ValueError:
+            raise ValueError(f"{where}: AT_S and VALUE must be numbers") from None
+        if not (math.isfinite(at_s) and at_s >= 0.0):
+            raise ValueError(f"{where}: AT_S must be a time >= 0 s")
+        event = parts[1].strip()
+        try:
+            check_event(event, value)
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
+        k = round(at_s * sample_rate_hz)
+        out.append(ScheduledEvent(at_s, event, value, (k // frame_size) * frame_size))
+    return sorted(out, key=lambda e: e.sample)
+
+
+# -- the command path and the measurement path --------------------------------------------------
 class SafeOutput:
-    """The actuator command path: passes u through, or in the safe state ramps it to 0 V and holds it."""
+    """The actuator command path: passes u through, or in the safe state ramps it to 0 V and holds
+    it; after `release` it ramps from there back to u at the same rate, then passes u through."""
 
     def __init__(self, ramp_rate_v_per_s: float, dt: float) -> None:
         self.ramp_step = ramp_rate_v_per_s * dt
         self.active = False
+        self.releasing = False
         self.reason = ""
+        self.cause = ""
+        self.since = 0  # sample the safe state began
         self._last = 0.0
 
-    def engage(self, reason: str) -> None:
+    def engage(self, reason: str, cause: str = CAUSE_EVENT, sample: int = 0) -> None:
         """Enter the safe state from the last command given."""
-        self.active, self.reason = True, reason
+        self.active, self.releasing, self.reason, self.cause, self.since = True, False, reason, cause, sample
 
     def release(self) -> None:
-        self.active, self.reason = False, ""
+        """Leave the safe state: ramp back to the commanded u."""
+        if self.active:
+            self.releasing = True
+        self.active, self.reason, self.cause = False, "", ""
 
     @property
     def settled(self) -> bool:
         """In the safe state and at 0 V."""
         return self.active and self._last == 0.0
 
+    @property
+    def last(self) -> float:
+        """The last command given to the DAC, V."""
+        return self._last
+
     def command(self, u: float) -> float:
-        if not self.active:
+        if self.active:
+            last = self._last
+            self._last = max(last - self.ramp_step, 0.0) if last > 0 else min(last + self.ramp_step, 0.0)
+        elif self.releasing:
+            step = u - self._last
+            if abs(step) <= self.ramp_step:
+                self._last, self.releasing = u, False
+            else:
+                self._last += math.copysign(self.ramp_step, step)
+        else:
             self._last = u
-            return u
-        last = self._last
-        self._last = max(last - self.ramp_step, 0.0) if last > 0 else min(last + self.ramp_step, 0.0)
         return self._last
 
 
-class GuardedStage:
-    """The SimulatedStage as the loop sees it: `advance` goes through the SafeOutput."""
+def _finite(y: StageSample) -> bool:
+    return math.isfinite(y.displacement + y.force_voltage + y.charge + y.shunt_voltage + y.applied_voltage
+                         + y.true_displacement)
 
-    def __init__(self, stage: SimulatedStage, safe: SafeOutput) -> None:
+
+def _sanitised(y: StageSample, last: StageSample | None) -> StageSample:
+    """`y` with each non-finite channel replaced by the last finite value (0 when there is none)."""
+    values = {}
+    for name in MEASUREMENT_CHANNELS:
+        value = getattr(y, name)
+        values[name] = value if math.isfinite(value) else (getattr(last, name) if last is not None else 0.0)
+    return StageSample(**values)
+
+
+class GuardedStage:
+    """The SimulatedStage as the loop sees it while a fault, a command limit or the safe state is on.
+
+    `measure` applies the injected sensor fault and rejects non-finite samples (counted, `on_reject`
+    called, the last finite value given instead); `advance` rejects a non-finite u_k, applies the
+    `saturate` limit and the SafeOutput. `loop_stage()` is the object a loop should step this frame:
+    the bare SimulatedStage when nothing is on (so the compiled fast path runs), else this guard."""
+
+    def __init__(self, stage: SimulatedStage, safe: SafeOutput,
+                 on_reject: Callable[[str], None] | None = None) -> None:
         self.kernel = stage
         self.safe = safe
-        self.measure = stage.measure
+        self.on_reject = on_reject
+        self.sample_rate_hz = stage.sample_rate_hz
         self.counters = stage.counters
         self.apply_requirements = stage.apply_requirements
-        self.sample_rate_hz = stage.sample_rate_hz
-        self._advance = stage.advance
+        self.sensor_fault = ""  # "" | "nan" | "stuck"
+        self.command_limit: float | None = None
+        self.rejected_samples = 0  # non-finite samples rejected since the start
+        self.rejected_in_frame = 0  # ... since the last frame boundary
+        self.limited_samples = 0  # samples the `saturate` limit clipped
+        self._stuck_value = 0.0
+        self._commands: list[float] = []  # what reached the DAC input, per guarded sample
+        self._last_good: StageSample | None = None
+        self._measured: tuple[int, StageSample] | None = None
 
     @property
     def k(self) -> int:
         return self.kernel.k
 
+    @property
+    def engaged(self) -> bool:
+        """Something this frame needs the per-sample guard for."""
+        return bool(self.safe.active or self.safe.releasing or self.sensor_fault or self.command_limit is not None)
+
+    def loop_stage(self) -> Any:
+        """The stage a loop should step for the next frame (see the class docstring)."""
+        self._commands = []
+        if not self.engaged:
+            self._measured = None
+            return self.kernel
+        if self._last_good is None:
+            y = self.kernel.measure()  # y_k of the coming sample: the value it will see anyway
+            if _finite(y):
+                self._last_good = y
+        return self
+
+    def reject(self, reason: str, count: int = 1) -> None:
+        """Count `count` rejected non-finite samples and report `reason`."""
+        self.rejected_samples += count
+        self.rejected_in_frame += count
+        if self.on_reject is not None:
+            self.on_reject(reason)
+
+    def set_sensor_fault(self, kind: str) -> None:
+        """'' (none), 'nan' or 'stuck' (holds the reading of the present sample)."""
+        if kind == "stuck":
+            self._stuck_value = self.kernel.measure().displacement
+        self.sensor_fault = kind
+        self._measured = None
+
+    def measure(self) -> StageSample:
+        k = self.kernel.k
+        if self._measured is not None and self._measured[0] == k:
+            return self._measured[1]
+        y = self.kernel.measure()
+        if self.sensor_fault == "nan":
+            y = replace(y, displacement=math.nan)
+        elif self.sensor_fault == "stuck":
+            y = replace(y, displacement=self._stuck_value)
+        if _finite(y):
+            self._last_good = y
+        else:
+            self.reject(f"non-finite measurement at sample {k}")
+            y = _sanitised(y, self._last_good)
+        self._measured = (k, y)
+        return y
+
     def advance(self, u_command: float) -> None:
-        self._advance(self.safe.command(u_command))
+        u = u_command
+        if not math.isfinite(u):
+            self.reject(f"non-finite actuation u_k at sample {self.kernel.k}")
+            u = 0.0
+        limit = self.command_limit
+        if limit is not None and abs(u) > limit:
+            u = math.copysign(limit, u)
+            self.limited_samples += 1
+        u = self.safe.command(u)
+        self._commands.append(u)
+        self.kernel.advance(u)
+
+    def take_commands(self) -> list[float]:
+        """The commands given to the DAC since the last call (u_a scale, V)."""
+        out, self._commands = self._commands, []
+        return out
 
     def reset(self) -> None:
         self.kernel.reset()
+        self._measured = None
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.kernel, name)
+
+
+class StuckSensorDetector:
+    """Displacement reading exactly constant over a window while the applied voltage moves."""
+
+    def __init__(self, window_samples: int, voltage_span_v: float) -> None:
+        self.window = max(1, int(window_samples))
+        self.voltage_span_v = float(voltage_span_v)
+        self.stuck = False
+        self.value = 0.0
+        self.span = 0.0
+        self._restart()
+
+    def _restart(self) -> None:
+        self._n = 0
+        self._d = (math.inf, -math.inf)
+        self._v = (math.inf, -math.inf)
+
+    def update(self, displacement: NDArray[np.float64], applied_voltage: NDArray[np.float64]) -> bool | None:
+        """Add a frame; at the end of each window returns the new verdict if it changed, else None."""
+        if len(displacement) == 0:
+            return None
+        self._d = (min(self._d[0], float(np.min(displacement))), max(self._d[1], float(np.max(displacement))))
+        self._v = (min(self._v[0], float(np.min(applied_voltage))), max(self._v[1], float(np.max(applied_voltage))))
+        self._n += len(displacement)
+        if self._n < self.window:
+            return None
+        stuck = self._d[0] == self._d[1] and self._v[1] - self._v[0] > self.voltage_span_v
+        self.value, self.span = self._d[0], self._v[1] - self._v[0]
+        self._restart()
+        if stuck == self.stuck:
+            return None
+        self.stuck = stuck
+        return stuck
 
 
 class LoopStatisticsTracker:
@@ -233,6 +505,7 @@ class LoopStatisticsTracker:
         self.overruns = 0
         self.watchdog_trips = 0
         self.rejected_samples = 0
+        self.limited_samples = 0
         self._compute_sum = 0.0
         self._compute_max = 0.0
         self._rate = 0.0
@@ -252,7 +525,8 @@ class LoopStatisticsTracker:
     def message(self, k: int, fs: float, counters: StageCounters, safe_state: bool) -> LoopStatistics:
         msg = LoopStatistics(
             mode=self.mode, samples=int(self.samples), frames=int(self.frames), overruns=int(self.overruns),
-            dac_saturations=int(counters.dac_saturations), amplifier_saturations=int(counters.amplifier_saturations),
+            dac_saturations=int(counters.dac_saturations + self.limited_samples),
+            amplifier_saturations=int(counters.amplifier_saturations),
             adc_saturations=int(counters.adc_saturations), rejected_samples=int(self.rejected_samples),
             watchdog_trips=int(self.watchdog_trips), safe_state=bool(safe_state),
             samples_per_second=float(self._rate),
@@ -267,21 +541,36 @@ class StageNode(NanoposNode):
 
     def __init__(self, node_name: str = "stage", mode: str = "distributed", **kwargs: Any) -> None:
         super().__init__(node_name, base_specs(), **kwargs)
-        preset_name = str(self.get_parameter("preset").value)
-        self.declare_specs(preset_specs(get_preset(preset_name)))
+        preset_text = str(self.get_parameter("preset").value)
+        try:
+            self.definition = resolve_stage(preset_text)
+        except ValueError as error:
+            raise ValueError(f"preset: {one_line(error)}") from None
+        self.declare_specs(preset_specs(self.definition))
         values = self.parameter_values()
         self.validate_parameters(values)
         self._applied = dict(values)
         self.sample_rate_hz = float(values["sample_rate_hz"])
         self.frame_size = int(values["frame_size"])
         self.axis = str(values["axis"])
-        cfg = stage_config(values)
+        self._schedule = parse_scheduled_events(values["scheduled_events"], self.sample_rate_hz, self.frame_size)
+        cfg = stage_config(values, self.definition.preset)
         self.safe = SafeOutput(float(values["safe_ramp_rate_v_per_s"]), 1.0 / self.sample_rate_hz)
         self.kernel = SimulatedStage(cfg, self.sample_rate_hz, int(values["seed"]),
-                                     input_nonlinearities(values, cfg.active_model().dc_gain()))
-        self.stage = GuardedStage(self.kernel, self.safe)
+                                     input_nonlinearities(values, cfg.active_model().dc_gain(),
+                                                          self.definition.hysteresis))
+        self.guard = GuardedStage(self.kernel, self.safe, self._on_reject)
+        self.stage = self.guard  # what a loop steps (GuardedStage.loop_stage() picks per frame)
         self.statistics = LoopStatisticsTracker(mode)
+        self.stuck = StuckSensorDetector(round(float(values["stuck_window_s"]) * self.sample_rate_hz),
+                                         float(values["stuck_voltage_span_v"]))
+        # called when the loop leaves the safe state (the composed loop resets its laws here)
+        self.on_recover: list[Callable[[], None]] = []
         self._events: list[tuple[str, float]] = []
+        self._phase = f"{self.definition.preset.name} at {self.sample_rate_hz:g} Hz, ready"
+        self._was_releasing = False
+        self._stale_actuation = 0  # lockstep u_k for a sample already done (a repeat, out of order)
+        self._early_actuation = 0  # lockstep u_k for a sample not asked for yet (a gap)
         axis = self.axis
         self._measurement_pub = self.create_publisher(
             StageMeasurementFrame, topics.axis_topic(axis, topics.MEASUREMENT), topics.frame_qos())
@@ -294,14 +583,17 @@ class StageNode(NanoposNode):
                             self._on_event_request)
         self._lockstep_pub: Any = None
         self._inbox: dict[int, list[float]] = {}
-        self.set_status(STATUS_OK, f"{preset_name} at {self.sample_rate_hz:g} Hz, ready")
-        self.get_logger().info(f"stage ready: preset {preset_name}, fs {self.sample_rate_hz:g} Hz, "
-                               f"frame_size {self.frame_size}, topics /{axis}/...")
+        self._peer_k = 0  # distributed mode: the next sample the controllers will answer
+        self._backlog: list[tuple[int, StageSample]] = []  # y_k they have not answered (watchdog)
+        self._update_status()
+        self.get_logger().info(f"stage ready: preset {self.definition.preset.name}, fs {self.sample_rate_hz:g} Hz, "
+                               f"frame_size {self.frame_size}, topics /{axis}/..."
+                               + (f", {len(self._schedule)} scheduled events" if self._schedule else ""))
 
     # -- parameters -------------------------------------------------------------------------
     def validate_parameters(self, values: Mapping[str, Any]) -> None:
-        cfg = stage_config(values)
-        input_nonlinearities(values, cfg.active_model().dc_gain())
+        cfg = stage_config(values, self.definition.preset)
+        input_nonlinearities(values, cfg.active_model().dc_gain(), self.definition.hysteresis)
 
     def apply_parameters(self, values: Mapping[str, Any]) -> None:
         old, new = self._applied, dict(values)
@@ -317,8 +609,11 @@ class StageNode(NanoposNode):
             stage.set_payload(bool(new["payload_on"]))
             self.publish_event("payload_on" if new["payload_on"] else "payload_off", 1.0, "parameter payload_on")
         if any(name.startswith(("hysteresis", "creep")) for name in changed):
-            stage.set_input_nonlinearities(input_nonlinearities(new, stage.model.dc_gain()))
+            stage.set_input_nonlinearities(input_nonlinearities(new, stage.model.dc_gain(),
+                                                                self.definition.hysteresis))
         self.safe.ramp_step = float(new["safe_ramp_rate_v_per_s"]) / self.sample_rate_hz
+        self.stuck.window = max(1, round(float(new["stuck_window_s"]) * self.sample_rate_hz))
+        self.stuck.voltage_span_v = float(new["stuck_voltage_span_v"])
         self._applied = new
         if changed:
             self.get_logger().info(f"applied at sample {stage.k}: " + ", ".join(f"{n}={new[n]}" for n in changed))
@@ -339,6 +634,34 @@ class StageNode(NanoposNode):
             if not result.successful:
                 raise ValueError(result.reason)
 
+    # -- status -----------------------------------------------------------------------------
+    def _update_status(self) -> None:
+        """Diagnostics: ERROR in the safe state, WARN while a fault is on or detected, else OK."""
+        values = {"sample": self.kernel.k, "rejected_samples": self.guard.rejected_samples,
+                  "watchdog_trips": self.statistics.watchdog_trips, "limited_samples": self.guard.limited_samples,
+                  "stale_actuation": self._stale_actuation, "early_actuation": self._early_actuation}
+        if self.safe.active:
+            self.set_status(STATUS_ERROR, f"safe state since sample {self.safe.since}: {self.safe.reason}", values)
+            return
+        warnings = []
+        if self.stuck.stuck:
+            warnings.append(f"displacement sensor stuck at {self.stuck.value:.6g} m while the applied voltage "
+                            f"moved {self.stuck.span:.3g} V")
+        if self.guard.sensor_fault:
+            warnings.append(f"sensor fault injected: {self.guard.sensor_fault}")
+        if self.guard.command_limit is not None:
+            warnings.append(f"actuator command saturated at +-{self.guard.command_limit:g} V (saturate event)")
+        if self.safe.releasing:
+            warnings.append("ramping back from the safe state")
+        if warnings:
+            self.set_status(STATUS_WARN, "; ".join(warnings), values)
+        else:
+            self.set_status(STATUS_OK, self._phase, values)
+
+    def _set_phase(self, text: str) -> None:
+        self._phase = text
+        self._update_status()
+
     # -- events -------------------------------------------------------------------------------
     def _next_boundary(self) -> int:
         n = self.frame_size
@@ -348,15 +671,14 @@ class StageNode(NanoposNode):
                           response: RequestStageEvent.Response) -> RequestStageEvent.Response:
         response.sample = int(self._next_boundary())
         event, value = str(request.event), float(request.value)
-        if event not in EVENTS:
-            response.accepted, response.message = False, f"unknown event {event!r}; known: {', '.join(EVENTS)}"
+        try:
+            check_event(event, value)
+        except ValueError as error:
+            response.accepted, response.message = False, str(error)
             return response
         if event == "payload_on" and self.kernel.config.payload_model is None:
             response.accepted = False
-            response.message = f"preset {self._applied['preset']} has no payload model"
-            return response
-        if not math.isfinite(value):
-            response.accepted, response.message = False, f"value must be finite, got {value}"
+            response.message = f"preset {self.definition.preset.name} has no payload model"
             return response
         self._events.append((event, value))
         response.accepted, response.message = True, f"{event} at sample {response.sample}"
@@ -367,40 +689,114 @@ class StageNode(NanoposNode):
         msg.header.stamp = frames.stamp(self.kernel.k, self.sample_rate_hz)
         self._events_pub.publish(msg)
 
+    def _queue_scheduled(self) -> None:
+        k = self.kernel.k
+        while self._schedule and self._schedule[0].sample <= k:
+            item = self._schedule.pop(0)
+            self._events.append((item.event, item.value))
+            self.get_logger().info(f"scheduled event {item.entry} at sample {k}")
+
     def _apply_events(self) -> None:
         events, self._events = self._events, []
         k = self.kernel.k
+        guard = self.guard
         for event, value in events:
             if event in ("payload_on", "payload_off"):
                 result = self.set_parameters_atomically([Parameter("payload_on", value=event == "payload_on")])
                 if not result.successful:
                     self.get_logger().error(f"{event} rejected: {result.reason}")
-                continue  # published by apply_parameters
+                continue  # applied by apply_pending at this boundary, published by apply_parameters
             if event == "input_disturbance":
                 self.kernel.set_input_disturbance(ConstantDisturbance(value, k) if value else None)
             elif event == "output_disturbance":
                 self.kernel.set_output_disturbance(ConstantDisturbance(value, k) if value else None)
             elif event == "safe_state":
-                self.enter_safe_state("requested by a stage event")
+                self.enter_safe_state("requested by a stage event", CAUSE_EVENT)
+            elif event == "fault_sensor_nan":
+                guard.set_sensor_fault("nan")
+            elif event == "fault_sensor_stuck":
+                guard.set_sensor_fault("stuck")
+            elif event == "saturate":
+                guard.command_limit = float(value)
             elif event == "fault_clear":
-                self.safe.release()
-                self.set_status(STATUS_OK, "running (fault cleared)")
+                guard.set_sensor_fault("")
+                guard.command_limit = None
+                if self.safe.active:
+                    self.leave_safe_state("fault cleared")
+            self.get_logger().info(f"stage event {event} ({value:g}) at sample {k}")
             self.publish_event(event, value, "requested")
+        if events:
+            self._update_status()
 
-    def enter_safe_state(self, reason: str) -> None:
+    def _on_reject(self, reason: str) -> None:
+        if not self.safe.active:
+            self.enter_safe_state(f"{reason} (rejected)", CAUSE_DATA)
+
+    def enter_safe_state(self, reason: str, cause: str = CAUSE_EVENT) -> None:
         if self.safe.active:
             return
-        self.safe.engage(reason)
-        self.statistics.watchdog_trips += 1
+        self.safe.engage(reason, cause, self.kernel.k)
+        if cause != CAUSE_EVENT:
+            self.statistics.watchdog_trips += 1
         message = f"safe state at sample {self.kernel.k}: {reason}; ramping the actuator command to 0 V"
         self.get_logger().error(message)
-        self.set_status(STATUS_ERROR, message)
+        self._update_status()
         self.publish_event("safe_state", 0.0, reason)
 
+    def leave_safe_state(self, why: str) -> None:
+        """Release the safe state (the command ramps back to the controllers' output)."""
+        if not self.safe.active:
+            return
+        reason = self.safe.reason
+        self.safe.release()
+        self._was_releasing = self.safe.releasing
+        for callback in self.on_recover:
+            callback()
+        self.get_logger().warning(f"left the safe state at sample {self.kernel.k} ({why}; it was: {reason})")
+        self._set_phase(f"running ({why} at sample {self.kernel.k})")
+        self.publish_event("recovered", 0.0, why)
+
     def frame_boundary(self) -> None:
-        """Step 7 of the sample cycle: stage events, then pending parameter changes."""
+        """Step 7 of the sample cycle: stage events (scheduled ones due), pending parameter changes,
+        and the end of a data-fault safe state after a whole frame of finite data."""
+        self._queue_scheduled()
         self._apply_events()
         self.apply_pending()
+        guard = self.guard
+        if (self.safe.active and self.safe.cause == CAUSE_DATA and guard.rejected_in_frame == 0
+                and self.kernel.k > self.safe.since):
+            self.leave_safe_state("data finite again")
+        guard.rejected_in_frame = 0
+        self.statistics.rejected_samples = guard.rejected_samples
+        self.statistics.limited_samples = guard.limited_samples
+        if self.safe.releasing != self._was_releasing:
+            self._was_releasing = self.safe.releasing
+            self._update_status()
+
+    def check_frame(self, displacement: NDArray[np.float64], applied_voltage: NDArray[np.float64],
+                    command: NDArray[np.float64] | None = None, guarded: bool = True) -> None:
+        """After a frame: count non-finite samples of a frame the guard did not step (fast path),
+        and run the stuck-sensor detection."""
+        if not guarded:
+            bad = int(np.count_nonzero(~np.isfinite(displacement)))
+            if command is not None:
+                bad += int(np.count_nonzero(~np.isfinite(command)))
+            if bad:
+                self.guard.reject(f"{bad} non-finite samples in the frame before sample {self.kernel.k}", bad)
+        if self.safe.active:
+            return  # the readings the controllers get in the safe state may be held values
+        verdict = self.stuck.update(displacement, applied_voltage)
+        if verdict is None:
+            return
+        if verdict:
+            self.get_logger().warning(f"displacement sensor stuck at {self.stuck.value:.6g} m: constant for "
+                                      f"{self.stuck.window} samples while the applied voltage moved "
+                                      f"{self.stuck.span:.3g} V")
+            self.publish_event("sensor_stuck", self.stuck.value, "reading constant while the voltage moves")
+        else:
+            self.get_logger().info(f"displacement sensor moving again at sample {self.kernel.k}")
+            self.publish_event("sensor_stuck_cleared", 0.0, "reading moves again")
+        self._update_status()
 
     # -- publishing ------------------------------------------------------------------------
     def publish_measurement(self, frame: frames.MeasurementArrays) -> None:
@@ -410,6 +806,8 @@ class StageNode(NanoposNode):
         self._clock_pub.publish(frames.clock_message(k, self.sample_rate_hz))
 
     def publish_statistics(self) -> None:
+        self.statistics.rejected_samples = self.guard.rejected_samples
+        self.statistics.limited_samples = self.guard.limited_samples
         self._statistics_pub.publish(self.statistics.message(
             self.kernel.k, self.sample_rate_hz, self.kernel.counters(), self.safe.active))
 
@@ -422,8 +820,15 @@ class StageNode(NanoposNode):
     # -- the distributed lockstep ---------------------------------------------------------
     def _on_lockstep_actuation(self, msg: ActuationFrame) -> None:
         k = int(msg.first_sample)
-        if k >= self.kernel.k and len(msg.control_voltage):
-            self._inbox.setdefault(k, []).append(float(msg.control_voltage[0]))
+        if not len(msg.control_voltage):
+            return
+        if k < self._peer_k:
+            self._stale_actuation += 1  # a repeat, or out of order: that sample is done
+            return
+        if k > max(self._peer_k, self.kernel.k):
+            self._early_actuation += 1  # y_k was never sent: a gap in the stream
+            return
+        self._inbox.setdefault(k, []).append(float(msg.control_voltage[0]))
 
     def subscribers_ready(self) -> bool:
         """/<axis>/measurement has the `wait_for_subscriptions` subscriptions asked for."""
@@ -436,26 +841,32 @@ class StageNode(NanoposNode):
         return (self.subscribers_ready() and self.count_subscribers(meas) >= 1
                 and self.count_publishers(act) >= int(self._applied["lockstep_sources"]))
 
+    def _take_u(self, k: int) -> float | None:
+        got = self._inbox.get(k)
+        sources = int(self._applied["lockstep_sources"])
+        if got is None or len(got) < sources:
+            return None
+        del self._inbox[k]
+        total = 0.0
+        for u in got[:sources]:
+            total += u
+        return total
+
     def _wait_for_u(self, executor: SingleThreadedExecutor, k: int, y: StageSample, started: bool) -> float | None:
         """Publish y_k and wait for the u_k of every source; None on a watchdog timeout.
 
         Before the first u ever arrived, y_k is republished every 0.5 s (a controller that matched
         late missed it) and no timeout applies; afterwards `actuation_timeout_s` does.
         """
-        sources = int(self._applied["lockstep_sources"])
         msg = frames.measurement_sample_msg(k, self.sample_rate_hz, y)
         self._lockstep_pub.publish(msg)
         timeout = float(self._applied["actuation_timeout_s"])
         start = time.monotonic()
         republish = start + 0.5
         while rclpy.ok():
-            got = self._inbox.get(k)
-            if got is not None and len(got) >= sources:
-                del self._inbox[k]
-                total = 0.0
-                for u in got[:sources]:
-                    total += u
-                return total
+            u = self._take_u(k)
+            if u is not None:
+                return u
             now = time.monotonic()
             if started and now - start > timeout:
                 return None
@@ -472,16 +883,16 @@ class StageNode(NanoposNode):
             StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT), topics.lockstep_qos())
         self.create_subscription(ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION),
                                  self._on_lockstep_actuation, topics.lockstep_qos())
-        self.set_status(STATUS_WARN, "waiting for the controller process(es) on the lockstep topics")
+        self._set_phase("waiting for the controller process(es) on the lockstep topics")
         self.get_logger().info("waiting for controllers on " + topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION))
         while rclpy.ok() and not self._peers_ready():
             self.frame_boundary()  # parameters a controller sets before the start apply at k = 0
             executor.spin_once(timeout_sec=0.05)
         self.frame_boundary()
         self.get_logger().info("lockstep running")
-        self.set_status(STATUS_OK, "lockstep running")
+        self._set_phase("lockstep running")
         fs, n_frame = self.sample_rate_hz, self.frame_size
-        stage, kernel = self.stage, self.kernel
+        guard, kernel = self.guard, self.kernel
         delay = int(self._applied["computational_delay"]) == 1
         u_prev = 0.0
         started = False
@@ -497,31 +908,37 @@ class StageNode(NanoposNode):
                 return 0
             if k % n_frame == 0 and samples == []:
                 self.frame_boundary()
-            y = stage.measure()
+            y = guard.measure()
             u = 0.0
-            if not self.safe.active:
+            if self._peer_k == k:  # the controllers are in step
                 got = self._wait_for_u(executor, k, y, started)
                 if got is None:
+                    if not rclpy.ok():
+                        break
+                    self._backlog = [(k, y)]
                     self.enter_safe_state(f"no actuation u_k within actuation_timeout_s = "
-                                          f"{self._applied['actuation_timeout_s']:g} s (controller gone?)")
+                                          f"{self._applied['actuation_timeout_s']:g} s (controller gone?)",
+                                          CAUSE_WATCHDOG)
                 else:
                     u, started = got, True
+                    self._peer_k = k + 1
+            elif len(self._backlog) < MAX_BACKLOG:
+                self._backlog.append((k, y))  # to replay when the controllers answer again
             if not rclpy.ok():
                 break
             if delay:
                 u_dac, u_prev = u_prev, u
             else:
                 u_dac = u
-            stage.advance(u_dac)
+            guard.advance(u_dac)
             samples.append(y)
             if len(samples) == n_frame:
                 self.statistics.frame_done(n_frame, time.perf_counter() - frame_start_wall)
                 self._flush(samples)
                 frame_start_wall = time.perf_counter()
-            if self.safe.settled:
+            if self.safe.settled and self.safe.cause != CAUSE_DATA:
                 self._flush(samples)
                 self._hold_safe_state(executor)
-                started = False
                 frame_start_wall = time.perf_counter()
         return 0
 
@@ -529,24 +946,69 @@ class StageNode(NanoposNode):
         if not samples:
             return
         k0 = self.kernel.k - len(samples)
-        self.publish_measurement(frames.MeasurementArrays.from_samples(k0, self.sample_rate_hz, samples))
+        frame = frames.MeasurementArrays.from_samples(k0, self.sample_rate_hz, samples)
+        self.guard.take_commands()
+        self.check_frame(frame.displacement, frame.applied_voltage)
+        self.publish_measurement(frame)
         self.publish_clock(self.kernel.k)
         self.publish_statistics()
         samples.clear()
 
+    def _catch_up(self, executor: SingleThreadedExecutor) -> bool:
+        """Replay the y_k the controllers missed (their u_k are discarded: the stage moved on without
+        them) until they are in step; False if they stop answering (watchdog)."""
+        backlog = [(j, y) for j, y in self._backlog if j >= self._peer_k]
+        if not backlog or backlog[0][0] != self._peer_k:
+            return False  # samples were dropped (MAX_BACKLOG): they cannot catch up
+        for j, y in backlog:
+            if self._take_u(j) is None and self._wait_for_u(executor, j, y, True) is None:
+                return False
+            self._peer_k = j + 1
+        self._backlog = []
+        return self._peer_k == self.kernel.k
+
     def _hold_safe_state(self, executor: SingleThreadedExecutor) -> None:
-        """At 0 V in the safe state: stop stepping, keep reporting, resume on fault_clear."""
-        self.get_logger().error(f"holding 0 V at sample {self.kernel.k} (safe state: {self.safe.reason}); "
-                                "send the stage event fault_clear to resume the lockstep")
-        last = 0.0
-        while rclpy.ok() and self.safe.active:
-            executor.spin_once(timeout_sec=0.1)
+        """At 0 V in the safe state: stop stepping, keep reporting; resume on fault_clear, or (watchdog)
+        when the controllers answer again and have caught up."""
+        watchdog = self.safe.cause == CAUSE_WATCHDOG
+        self.get_logger().error(
+            f"holding 0 V at sample {self.kernel.k} (safe state: {self.safe.reason}); "
+            + ("resuming when the controllers answer again" if watchdog else
+               "send the stage event fault_clear to resume the lockstep"))
+        last_stats = 0.0
+        republish = 0.0
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
             self._apply_events()
             self.apply_pending()
-            if time.monotonic() - last > 1.0:
+            now = time.monotonic()
+            behind = self._peer_k < self.kernel.k
+            if behind and self._peer_k in self._inbox:
+                self.get_logger().info(f"the controllers answer again (sample {self._peer_k}); replaying the "
+                                       f"{self.kernel.k - self._peer_k} samples they missed")
+                if self._catch_up(executor):
+                    if self.safe.active:
+                        self.leave_safe_state("the controllers answer again")
+                    else:
+                        self._set_phase("lockstep running")
+                    break
+                republish = 0.0
+            elif behind and now > republish and self._backlog:
+                index = self._peer_k - self._backlog[0][0]  # the backlog is contiguous
+                if 0 <= index < len(self._backlog):
+                    j, y = self._backlog[index]
+                    self._lockstep_pub.publish(frames.measurement_sample_msg(j, self.sample_rate_hz, y))
+                republish = now + 0.5
+            if not self.safe.active:
+                if not behind:
+                    break  # fault_clear with the controllers in step
+                waiting = f"fault cleared; waiting for the controllers to answer sample {self._peer_k}"
+                if self._phase != waiting:
+                    self._set_phase(waiting)
+            if now - last_stats > 1.0:
                 self.publish_statistics()
-                last = time.monotonic()
-        self._inbox.clear()
+                last_stats = now
+        self._inbox = {k: v for k, v in self._inbox.items() if k >= self.kernel.k}
 
 
 def run_standalone(args: list[str] | None = None) -> int:

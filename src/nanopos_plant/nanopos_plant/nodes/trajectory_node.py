@@ -17,12 +17,17 @@ Parameters (`nanopos param describe /trajectory`):
   amplitude_m, frequency_hz, linear_fraction, derivatives, offset_m, phase_rad, bit_rate_hz,
   n_bits, filter_cutoff_hz (0 = unfiltered), filter_order, levels_m, dwell_s, rms_m,
   bandwidth_hz, seed, ramp_duration_s; read-only: axis, sample_rate_hz, frame_size.
+
+Bad values: a non-finite reference sample (r, ṙ or r̈ NaN or Inf) is never published or stepped:
+it is replaced by the last finite sample, counted, logged, and the status turns WARN; in the
+composed mode the stage also counts it (LoopStatistics.rejected_samples) and enters its safe state.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
@@ -39,7 +44,7 @@ from nanopos_plant.models.trajectories import (
     Trajectory,
 )
 from nanopos_plant.nodes import frames, topics
-from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, run_node_loop
+from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
 
 KINDS = ("modified_triangle", "sinusoid", "filtered_prbs", "filtered_steps", "band_limited_noise", "ramp",
          "constant")
@@ -108,14 +113,37 @@ def build_trajectory(values: Mapping[str, Any]) -> Trajectory:
 
 class TrajectoryPort(Trajectory):
     """The trajectory the loop holds: delegates to the node's current kernel, so a parameter
-    change swaps the kernel without rebuilding the loop."""
+    change swaps the kernel without rebuilding the loop.
+
+    Non-finite samples are replaced by the last finite one (r, ṙ, r̈ together) and counted in
+    `rejected_samples`; each callback of `on_reject(reason, count)` hears of them."""
 
     def __init__(self, kernel: Trajectory) -> None:
         self.kernel = kernel
         self.sample_rate_hz = kernel.sample_rate_hz
+        self.rejected_samples = 0
+        self.on_reject: list[Callable[[str, int], None]] = []
+        self._last = (0.0, 0.0, 0.0)
 
     def frame(self, k0: int, n: int) -> Frame:
-        return self.kernel.frame(k0, n)
+        r, v, a = self.kernel.frame(k0, n)
+        finite = np.isfinite(r) & np.isfinite(v) & np.isfinite(a)
+        if not finite.all():
+            r, v, a = (np.array(x, dtype=np.float64, copy=True) for x in (r, v, a))
+            bad = np.flatnonzero(~finite)
+            last = self._last
+            for i in range(len(r)):
+                if finite[i]:
+                    last = (float(r[i]), float(v[i]), float(a[i]))
+                else:
+                    r[i], v[i], a[i] = last
+            self.rejected_samples += len(bad)
+            reason = f"non-finite reference at sample {k0 + int(bad[0])} ({len(bad)} in the frame)"
+            for callback in self.on_reject:
+                callback(reason, len(bad))
+        if len(r):
+            self._last = (float(r[-1]), float(v[-1]), float(a[-1]))
+        return r, v, a
 
 
 class TrajectoryNode(NanoposNode):
@@ -130,6 +158,7 @@ class TrajectoryNode(NanoposNode):
         self.frame_size = int(values["frame_size"])
         self.axis = str(values["axis"])
         self.trajectory = TrajectoryPort(build_trajectory(values))
+        self.trajectory.on_reject.append(self._on_reject)
         self._pub = self.create_publisher(ReferenceFrame, topics.axis_topic(self.axis, topics.REFERENCE),
                                           topics.reference_qos())
         self._next_frame = 0
@@ -145,6 +174,12 @@ class TrajectoryNode(NanoposNode):
         self._applied = dict(values)
         self.set_status(STATUS_OK, f"{values['trajectory']} at {self.sample_rate_hz:g} Hz")
         self.get_logger().info(f"trajectory changed to {values['trajectory']} from frame {self._next_frame}")
+
+    def _on_reject(self, reason: str, count: int) -> None:
+        total = self.trajectory.rejected_samples
+        self.get_logger().error(f"{reason}: replaced by the last finite sample ({total} so far)")
+        self.set_status(STATUS_WARN, f"{total} non-finite reference samples replaced by the last finite one; "
+                        f"last: {reason}", {"rejected_samples": total})
 
     def publish_frame(self, frame: frames.ReferenceArrays) -> None:
         self._pub.publish(frames.reference_to_msg(frame))
