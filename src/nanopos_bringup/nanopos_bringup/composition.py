@@ -27,6 +27,7 @@ from rclpy.duration import Duration
 from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
 
 from nanopos_plant.loop import ClosedLoop, LoopFrame
+from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, StageSample
 from nanopos_plant.models.stage import SimulatedStage
 from nanopos_plant.nodes import frames
 from nanopos_plant.nodes.common import STATUS_ERROR, NanoposNode
@@ -135,6 +136,8 @@ class ComposedLoop:
         self._amplifier_gain = float(self.stage.kernel.chain.amplifier.gain)
         for controller in self.controllers:
             controller.sample_index = lambda: self.loop.k
+            controller.composed_peers = {node.get_fully_qualified_name(): node for node in self.nodes
+                                         if node is not controller}
         self.stage.statistics.mode = "composed" if self.controllers else "open_loop"
 
     def _restart_laws(self) -> None:
@@ -185,6 +188,9 @@ class ComposedLoop:
             commands = self.stage.guard.take_commands()
             if len(commands) == frame.n:
                 frame = replace(frame, u_dac=np.asarray(commands, dtype=np.float64))
+        else:
+            self.stage.guard.note_last(StageSample(*(float(getattr(frame, c)[-1]) for c in MEASUREMENT_CHANNELS)),
+                                       float(frame.u_dac[-1]))
         self.publish(frame)
         return frame, compute
 

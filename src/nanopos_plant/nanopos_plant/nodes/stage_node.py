@@ -318,6 +318,11 @@ class SafeOutput:
             self.releasing = True
         self.active, self.reason, self.cause = False, "", ""
 
+    def follow(self, u: float) -> None:
+        """The command was given outside this path (a compiled frame): ramps start from it."""
+        if not (self.active or self.releasing):
+            self._last = u
+
     @property
     def settled(self) -> bool:
         """In the safe state and at 0 V."""
@@ -404,6 +409,14 @@ class GuardedStage:
                 self._last_good = y
         return self
 
+    def note_last(self, sample: StageSample, command: float) -> None:
+        """The last sample and DAC command of a frame stepped without the guard (a safe ramp starts
+        from that command; the last finite reading stands in for a rejected one)."""
+        if _finite(sample):
+            self._last_good = sample
+        if math.isfinite(command):
+            self.safe.follow(command)
+
     def reject(self, reason: str, count: int = 1) -> None:
         """Count `count` rejected non-finite samples and report `reason`."""
         self.rejected_samples += count
@@ -462,7 +475,9 @@ class GuardedStage:
 
 
 class StuckSensorDetector:
-    """Displacement reading exactly constant over a window while the applied voltage moves."""
+    """Displacement reading exactly constant over a window while the applied voltage moves by more
+    than `voltage_span_v` (a healthy sensor's ADC code changes then: noise and the stage's motion);
+    the verdict holds until the reading changes again."""
 
     def __init__(self, window_samples: int, voltage_span_v: float) -> None:
         self.window = max(1, int(window_samples))
@@ -486,8 +501,12 @@ class StuckSensorDetector:
         self._n += len(displacement)
         if self._n < self.window:
             return None
-        stuck = self._d[0] == self._d[1] and self._v[1] - self._v[0] > self.voltage_span_v
-        self.value, self.span = self._d[0], self._v[1] - self._v[0]
+        constant = self._d[0] == self._d[1]
+        span = self._v[1] - self._v[0]
+        # stuck once the voltage moved under a constant reading; moving again once the reading changes
+        stuck = constant and (self.stuck or span > self.voltage_span_v)
+        if stuck and not self.stuck:
+            self.value, self.span = self._d[0], span
         self._restart()
         if stuck == self.stuck:
             return None
@@ -805,11 +824,14 @@ class StageNode(NanoposNode):
     def publish_clock(self, k: int) -> None:
         self._clock_pub.publish(frames.clock_message(k, self.sample_rate_hz))
 
-    def publish_statistics(self) -> None:
+    def statistics_message(self) -> LoopStatistics:
+        """The loop statistics now (what `publish_statistics` sends)."""
         self.statistics.rejected_samples = self.guard.rejected_samples
         self.statistics.limited_samples = self.guard.limited_samples
-        self._statistics_pub.publish(self.statistics.message(
-            self.kernel.k, self.sample_rate_hz, self.kernel.counters(), self.safe.active))
+        return self.statistics.message(self.kernel.k, self.sample_rate_hz, self.kernel.counters(), self.safe.active)
+
+    def publish_statistics(self) -> None:
+        self._statistics_pub.publish(self.statistics_message())
 
     def wait_for_delivery(self, timeout_s: float = 2.0) -> None:
         """Before exiting: let reliable subscribers acknowledge the last frames (they would be lost)."""
