@@ -130,6 +130,8 @@ class ControllerNode(NanoposNode):
         self._applied = values
         # composed mode: the loop node sets this to forward stage requirements in-process
         self.on_requirements: Callable[[dict[str, Any]], None] | None = None
+        # composed mode: the other nodes of the loop by name (the loop sets it; empty when run alone)
+        self.composed_peers: dict[str, NanoposNode] = {}
         # the loop's next sample index (for the log of applied changes); the composed loop sets it
         self.sample_index: Callable[[], int] = lambda: self._next_k
         self._actuation_pub = self.create_publisher(

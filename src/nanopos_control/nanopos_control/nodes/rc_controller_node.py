@@ -16,12 +16,13 @@ On the Table 4.1 stage (plant_preset table_4_1, 100 kHz).
 The reference period. The internal model repeats with τ̃_p = reference_period_s − delay_advance_s,
 so reference_period_s must equal the trajectory's period (1/frequency_hz of the trajectory node).
 Keep them consistent by setting both, in one params file (`/**: frequency_hz: 25.0` beside
-`/rc_controller: reference_period_s: 0.04`) or one command; or set `follow_trajectory` to the
-trajectory node's name (e.g. /trajectory): the node then watches that node's /parameter_events and
-sets reference_period_s = 1/frequency_hz whenever frequency_hz changes there (validated like a
-user's change, so a period over max_period_s is rejected and shown on /diagnostics). The two
-changes land at frame boundaries a few frames apart; the delay line keeps its history and the
-internal model re-fills with the new period within one period. At start-up both are as configured.
+`/rc_controller: reference_period_s: 0.04`) or one command; or, in the composed mode, set
+`follow_trajectory` to the trajectory node's name (e.g. /trajectory): at the end of every frame the
+node reads that node's frequency_hz and, when it changed, sets reference_period_s = 1/frequency_hz
+(validated like a user's change, so a period over max_period_s is rejected and the reason shown on
+/diagnostics). The trajectory's change applies at a frame boundary, the RC's at the next one: the
+delay line keeps its history and the internal model re-fills with the new period within one
+period. A node running alone (distributed mode) cannot see the trajectory's parameters: set both.
 
 Parameters (`nanopos param describe /rc_controller`):
   reference_period_s  τ_p (4.5); a change calls `set_period`, which re-sizes the delay line inside
@@ -32,6 +33,7 @@ Parameters (`nanopos param describe /rc_controller`):
   the inner law's gains (pi: proportional_gain, integral_gain, filter_cutoff_hz, filter_order,
   reference_filter; di: integral_gain, filter_cutoff_hz), live; the filter is set on the stage
   follow_trajectory   "" (off) or the trajectory node whose frequency_hz sets reference_period_s
+                      (composed mode)
   and those of `ControllerNode` (axis, plant_preset, sample_rate_hz, frame_size, check_stability,
   stage_node).
 Validation (with check_stability): the inner loop on plant_preset must be stable (the pole is
@@ -47,7 +49,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter
 
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
@@ -188,7 +189,7 @@ def _binding(inner: str) -> LawBinding:
         plant_preset="table_4_1",
         read_only=RC_READ_ONLY,
         extra_specs=tuple(specs_from_dataclass(INNER_TYPES[inner], docs, defaults)) + (
-            ParameterSpec("follow_trajectory", "", "trajectory node whose frequency_hz changes set "
+            ParameterSpec("follow_trajectory", "", "composed mode: trajectory node whose frequency_hz sets "
                           "reference_period_s = 1/frequency_hz (e.g. /trajectory); empty: off"),),
     )
 
@@ -212,7 +213,7 @@ class RepetitiveControllerNode(ControllerNode):
 
     def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 10)
+        self._followed_hz: float | None = None
         self.get_logger().info(f"RC around {self._applied['inner']}: period {self._applied['reference_period_s']:g} s, "
                                f"delay line {self.law.delay_samples:.3f} samples")
 
@@ -247,23 +248,33 @@ class RepetitiveControllerNode(ControllerNode):
                                    f"{self.law.delay_samples:.3f} samples")
 
     # -- following the trajectory's frequency -------------------------------------------------------
-    def _on_parameter_event(self, event: ParameterEvent) -> None:
+    def on_frame(self, first_sample: int, n: int) -> None:
+        """Composed mode: at each frame's end, follow the trajectory node's frequency_hz (if set)."""
         followed = str(self._applied["follow_trajectory"])
-        if not followed or event.node != "/" + followed.lstrip("/"):
+        if not followed:
+            self._followed_hz = None
             return
-        for parameter in (*event.new_parameters, *event.changed_parameters):
-            if parameter.name != "frequency_hz":
-                continue
-            frequency = float(parameter.value.double_value)
-            if not frequency > 0:
-                self.set_status(STATUS_WARN, f"{followed} frequency_hz {frequency:g}: no period to follow")
-                continue
-            result = self.set_parameters([Parameter("reference_period_s", value=1.0 / frequency)])[0]
-            if result.successful:
-                self.set_status(STATUS_OK, f"following {followed}: reference_period_s {1.0 / frequency:g} s")
-            else:
-                self.get_logger().warning(f"{followed} frequency_hz {frequency:g}: {result.reason}")
-                self.set_status(STATUS_WARN, f"cannot follow {followed} frequency_hz {frequency:g}: {result.reason}")
+        peer = self.composed_peers.get("/" + followed.lstrip("/"))
+        if peer is None or not peer.has_parameter("frequency_hz"):
+            if self.composed_peers:
+                self.set_status(STATUS_WARN, f"follow_trajectory: no node {followed} with frequency_hz in this loop")
+            return
+        frequency = float(peer.get_parameter("frequency_hz").value)
+        if frequency == self._followed_hz:
+            return
+        self._followed_hz = frequency
+        if not frequency > 0:
+            self.set_status(STATUS_WARN, f"{followed} frequency_hz {frequency:g}: no period to follow")
+            return
+        period = 1.0 / frequency
+        if period == self._applied["reference_period_s"]:
+            return
+        result = self.set_parameters([Parameter("reference_period_s", value=period)])[0]
+        if result.successful:
+            self.set_status(STATUS_OK, f"following {followed}: reference_period_s {period:g} s")
+        else:
+            self.get_logger().warning(f"{followed} frequency_hz {frequency:g}: {result.reason}")
+            self.set_status(STATUS_WARN, f"cannot follow {followed} frequency_hz {frequency:g}: {result.reason}")
 
 
 NODE_CLASS = RepetitiveControllerNode
