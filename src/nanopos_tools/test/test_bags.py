@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -59,7 +60,7 @@ def test_rosbags_reader_reads_every_message_back(bag):
         counts: dict[str, int] = {}
         positions = []
         for connection, _timestamp, raw in reader.messages():
-            message = store.deserialize_cdr(raw, connection.msgtype)
+            message: Any = store.deserialize_cdr(raw, connection.msgtype)
             counts[connection.topic] = counts.get(connection.topic, 0) + 1
             if connection.topic == "/x/reference":
                 positions.append(message.position)
@@ -79,7 +80,7 @@ def test_mcap_reader_with_ros2_support_decodes_every_message(bag):
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         for schema, channel, _message, ros_msg in reader.iter_decoded_messages():
-            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            assert schema is not None and schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             decoded[channel.topic] = decoded.get(channel.topic, 0) + 1
             if channel.topic == "/x/measurement":
                 assert len(ros_msg.displacement) == 100 and ros_msg.sample_rate_hz == 1e5

@@ -70,8 +70,9 @@ def test_no_frame_lost_at_1khz_and_sigint_finalises_the_bag(ros_session, tmp_pat
         assert recorded.get(topic) == count, f"{topic}: published {count}, recorded {recorded.get(topic)}"
     frames = read_topics(output, FRAME_TOPICS)
     for topic in FRAME_TOPICS:
-        assert frames[topic].missing_samples == 0
-        assert frames[topic].sample_index[-1] == summary["last_sample"] + 99
+        index = frames[topic].sample_index
+        assert frames[topic].missing_samples == 0 and index is not None
+        assert index[-1] == summary["last_sample"] + 99
     hashes = {t.name: t.type_hash for t in info.topics}
     assert all(h.startswith("RIHS01_") for h in hashes.values())
     assert info.topic("/x/reference").offered_qos_profiles[0]["reliability"] == "reliable"
@@ -111,7 +112,7 @@ def test_after_sigkill_what_was_written_is_readable_and_reindexable(ros_session,
     counts = {t["name"]: t["count"] for t in info["topics"]}
     assert set(counts) == set(FRAME_TOPICS) and min(counts.values()) > 200  # > 0.2 s of the 1.5 s survived
     frames = read_topics(output, ["/x/reference"])["/x/reference"]
-    assert frames.missing_samples == 0  # a prefix: complete frames only, no holes
+    assert frames.missing_samples == 0 and frames.sample_index is not None  # a prefix: complete frames, no holes
     np.testing.assert_array_equal(np.diff(frames.sample_index), 1)
     fixed = ros_session.nanopos("bag", "reindex", str(output), "--json", check=True)
     assert json.loads(fixed.stdout)["complete"] is True and (output / "metadata.yaml").is_file()

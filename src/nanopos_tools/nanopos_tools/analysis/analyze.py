@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from nanopos_tools.analysis import figures, metrics, report
+from nanopos_tools.analysis.metrics import FrequencyResponse
 from nanopos_tools.analysis.run import RunData, load_run
 from nanopos_tools.bags import Progress
 
@@ -24,7 +25,7 @@ class AnalysisResult:
     report_path: Path | None = None
     json_path: Path | None = None
     spectrum: tuple[np.ndarray, np.ndarray] | None = None
-    response: metrics.FrequencyResponse | None = None
+    response: FrequencyResponse | None = None
 
 
 def default_skip_s(duration_s: float, fundamental_hz: float | None) -> float:

@@ -60,7 +60,8 @@ def error_psd(frequencies: np.ndarray, psd: np.ndarray, fundamental_hz: float | 
     ax.loglog(frequencies[1:], psd[1:] * UM**2, color=COLORS[0], lw=1, label="PSD of ε")
     if fundamental_hz:
         for i, f in enumerate(odd_harmonics(fundamental_hz, frequencies[-1])[:25]):
-            ax.axvline(f, color=COLORS[3], alpha=0.35, lw=0.8, ls="--", label="odd harmonics of f_p" if i == 0 else None)
+            ax.axvline(f, color=COLORS[3], alpha=0.35, lw=0.8, ls="--",
+                       label="odd harmonics of f_p" if i == 0 else None)
         ax.set_title(f"{name}: error PSD, f_p = {fundamental_hz:.4g} Hz")
     else:
         ax.set_title(f"{name}: error PSD (broadband reference)")

@@ -19,5 +19,5 @@ from nanopos_tools.bags.reader import (
 )
 from nanopos_tools.bags.writer import DEFAULT_QOS, BagWriter
 
-__all__ = ["DEFAULT_QOS", "BagError", "BagInfo", "BagWriter", "Progress", "RawMessage", "TopicData", "TopicInfo", "bag_files",
-           "bag_info", "iter_raw", "qos_from_dict", "read_messages", "read_topics", "reindex"]
+__all__ = ["DEFAULT_QOS", "BagError", "BagInfo", "BagWriter", "Progress", "RawMessage", "TopicData", "TopicInfo",
+           "bag_files", "bag_info", "iter_raw", "qos_from_dict", "read_messages", "read_topics", "reindex"]

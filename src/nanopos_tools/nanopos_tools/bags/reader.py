@@ -183,7 +183,7 @@ def _scan_info(path: Path, files: list[Path], meta: dict[str, Any] | None, progr
         state = mcap_scan.ScanState(file)
         base = done
         for channel, log_time, _data in mcap_scan.scan(
-                file, state, progress=(lambda pos, b=base: progress(b + pos, size)) if progress else None):
+                file, state, progress=_offset_progress(progress, base, size)):
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             start = min(start, log_time)
             end = max(end, log_time)
@@ -236,6 +236,13 @@ def _recorded_topic_metadata(meta: dict[str, Any] | None, files: list[Path]) -> 
     return out
 
 
+def _offset_progress(progress: Progress | None, base: int, total: int) -> Callable[[int], None] | None:
+    """A per-file progress callback reporting the position within the whole bag."""
+    if progress is None:
+        return None
+    return lambda position: progress(base + position, total)
+
+
 @dataclass(frozen=True)
 class RawMessage:
     topic: str
@@ -256,7 +263,7 @@ def iter_raw(path: str | Path, topics: Iterable[str] | None = None,
         base = done
         for channel, log_time, data in mcap_scan.scan(
                 file, state, want=(lambda c: c.topic in wanted) if wanted is not None else None,
-                progress=(lambda pos, b=base: progress(b + pos, total)) if progress else None):
+                progress=_offset_progress(progress, base, total)):
             schema = state.schemas.get(channel.schema_id)
             yield RawMessage(channel.topic, schema.name if schema else "", log_time, data)
         done += state.size
@@ -294,7 +301,7 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None,
         base = done
         for channel, log_time, data in mcap_scan.scan(
                 file, state, want=(lambda c: c.topic in wanted) if wanted is not None else None,
-                progress=(lambda pos, b=base: progress(b + pos, total)) if progress else None):
+                progress=_offset_progress(progress, base, total)):
             schema = state.schemas.get(channel.schema_id)
             decoder.learn(schema)
             msgtype = schema.name if schema else ""

@@ -82,7 +82,8 @@ def _summary(m: dict[str, Any]) -> str:
              f"  RMSE {t['rmse_m'] * 1e6:.4g} µm ({t['rmse_relative'] * 100:.3g} % of rms r)"]
     c = m.get("control") or {}
     if "max_v" in c:
-        lines.append(f"  u    {c['min_v']:.4g} … {c['max_v']:.4g} V, {c['saturated_samples']} samples at ±{c['limit_v']:g} V")
+        lines.append(f"  u    {c['min_v']:.4g} … {c['max_v']:.4g} V, "
+                     f"{c['saturated_samples']} samples at ±{c['limit_v']:g} V")
     fr = m.get("frequency_response")
     if fr:
         lines.append(f"  T -3 dB {fr['bandwidth_T_hz']} Hz, S bandwidth {fr['bandwidth_S_hz']} Hz")

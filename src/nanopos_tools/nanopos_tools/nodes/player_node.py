@@ -4,9 +4,10 @@ Messages go out serialized, exactly as recorded, on their recorded topics with t
 QoS (reliability and durability; keep-last depth at least 1000), in recorded order. Timing follows
 the recorded log times scaled by `rate` (2.0 plays twice as fast); `as_fast_as_possible` drops the
 pacing and instead waits, every `ack_every_bytes` sent, until the reliable subscribers have
-acknowledged them (at most 50 ms; at the end without limit), so a reliable subscriber loses nothing however slow it is. (Bursts larger than
-Fast DDS' shared-memory segment, 512 KiB by default, are dropped in transport and only repaired
-after the writer's next heartbeat, ~3 s: so the player keeps what is in flight well below that.)
+acknowledged them (at most 50 ms; at the end up to 10 s per topic), so a reliable subscriber
+loses nothing however slow it is. (Bursts larger than Fast DDS' shared-memory segment, 512 KiB by
+default, are dropped in transport and only repaired after the writer's next heartbeat, ~3 s: so
+the player keeps what is in flight well below that.)
 
 With `clock:=true` the player publishes /clock (rosgraph_msgs/Clock) with the bag time it is at,
 `clock_frequency_hz` times per second of bag time (and before every message that moves it on),
