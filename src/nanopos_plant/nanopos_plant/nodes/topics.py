@@ -31,7 +31,9 @@ LOCKSTEP_MEASUREMENT = "lockstep/measurement"
 LOCKSTEP_ACTUATION = "lockstep/actuation"
 CLOCK = "/clock"
 
-FRAME_DEPTH = 100
+# One second of 1 kHz frames: a subscriber (the recorder) may stall that long on a loaded machine
+# without losing a frame.
+FRAME_DEPTH = 1000
 LOCKSTEP_DEPTH = 1000
 
 
@@ -63,7 +65,7 @@ def lockstep_qos() -> QoSProfile:
 
 def statistics_qos() -> QoSProfile:
     """Loop statistics, once per frame."""
-    return QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+    return QoSProfile(depth=FRAME_DEPTH, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def events_qos() -> QoSProfile:
