@@ -62,3 +62,18 @@ def test_ident_json_validates_against_its_schema(tmp_path):
     document = json.loads(result.stdout)
     jsonschema.validate(document, _schema("ident"))
     assert document["final"]["f0_hz"]["unit"] == "Hz"
+
+
+def test_bag_info_and_analyze_json_validate_against_their_schemas(tmp_path):
+    from nanopos_tools.bags.synthetic import write_synthetic_bag
+
+    bag = tmp_path / "run"
+    write_synthetic_bag(bag)
+    info = _nanopos("bag", "info", str(bag), "--json")
+    assert info.returncode == 0, info.stderr
+    jsonschema.validate(json.loads(info.stdout), _schema("bag_info"))
+    analysis = _nanopos("analyze", str(bag), "--json", "--no-figures")
+    assert analysis.returncode == 0, analysis.stderr
+    document = json.loads(analysis.stdout)
+    jsonschema.validate(document, _schema("analyze"))
+    assert document["tracking"]["rmse_m"] > 0
