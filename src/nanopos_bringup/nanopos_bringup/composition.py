@@ -182,7 +182,7 @@ class ComposedLoop:
         start = time.perf_counter()
         frame = self.loop.run_frame(n)
         compute = time.perf_counter() - start
-        guarded = self.loop.stage is not self.stage.kernel
+        guarded = self.loop.stage is not self.stage.kernel and not self.loop.last_frame_compiled
         self.stage.check_frame(frame.displacement, frame.applied_voltage, frame.u, guarded=guarded)
         if guarded:  # the DAC got the guard's command (safe ramp, saturate limit), not the laws' u
             commands = self.stage.guard.take_commands()

@@ -409,6 +409,16 @@ class GuardedStage:
                 self._last_good = y
         return self
 
+    def fused_stage(self) -> SimulatedStage | None:
+        """The compiled loop's hook (nanopos_plant.fast_loop.fused_stage): the bare stage while this
+        guard would only pass the command through, else None (the per-sample path runs)."""
+        return None if self.engaged else self.kernel
+
+    def fused_frame_done(self, u_dac_last: float) -> None:
+        """The compiled loop's hook after a frame: a later safe ramp starts from this command."""
+        if math.isfinite(u_dac_last):
+            self.safe.follow(u_dac_last)
+
     def note_last(self, sample: StageSample, command: float) -> None:
         """The last sample and DAC command of a frame stepped without the guard (a safe ramp starts
         from that command; the last finite reading stands in for a rejected one)."""
