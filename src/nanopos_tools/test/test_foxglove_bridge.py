@@ -129,7 +129,8 @@ def test_subscribed_channel_delivers_decimated_joined_samples(live) -> None:
     client.wait_for(lambda: client.channel_by_topic("/x/loop") is not None, 30, "advertise /x/loop")
     channel = client.channel_by_topic("/x/loop")
     assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
-    assert {"/x/loop_statistics", "/x/stage_events"} <= {c["topic"] for c in client.channels.values()}
+    client.wait_for(lambda: {"/x/loop_statistics", "/x/stage_events"} <= {c["topic"] for c in client.channels.values()},
+                    30, "advertise /x/loop_statistics and /x/stage_events")
     subscription = client.subscribe(channel["id"])
     client.wait_for(lambda: len(client.messages) >= 20, 60, "20 samples on /x/loop")
     client.unsubscribe(subscription)

@@ -16,7 +16,10 @@ Channels (JSON, schemas in nanopos_tools.foxglove.channels), found in the ROS gr
   <estimates topic>         every ParameterEstimates topic (e.g. /x/estimates), at most display_rate_hz
   /<axis>/stage_events      every StageEvent
 ROS subscriptions exist only while a Foxglove client is subscribed to the channel, so an idle
-bridge costs the loop nothing; they are best effort (a slow display never holds the loop back).
+bridge costs the loop nothing. They are best effort, keep-last `frame_depth` (a slow display
+never holds the loop back), on a node of their own spun in a thread of its own; frames without a
+displayed sample are skipped undeserialized (k0 and N read from the CDR bytes). What a viewed
+loop pays is Fast DDS delivering every frame to the bridge (see bench/foxglove_overhead.py).
 
 Parameters: every node with parameter services, as `/node/param` (Foxglove's parameter
 protocol: getParameters, setParameters, subscribeParameterUpdates). A set is forwarded to the
@@ -36,8 +39,6 @@ Parameters of the bridge:
 """
 from __future__ import annotations
 
-import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -45,12 +46,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import foxglove
+import rclpy
 from foxglove import Channel
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
@@ -77,10 +78,10 @@ SPECS = [
     ParameterSpec("statistics_rate_hz", 10.0, "loop statistics messages per second", "Hz", 0.1, 1.0e3),
     ParameterSpec("discovery_period_s", 1.0, "period of the search for new topics and nodes", "s", 0.05, 60.0),
     ParameterSpec("parameter_timeout_s", 3.0, "longest wait for a node's parameter service", "s", 0.1, 60.0),
-    ParameterSpec("frame_depth", 10, "history depth of the frame subscriptions (keep last)", "messages", 1, 1000,
-                  read_only=True),
+    ParameterSpec("frame_depth", 10, "history depth of the frame subscriptions (keep last)", "messages",
+                  1, 10000, read_only=True),
 ]
-RECONCILE_PERIOD_S = 0.05
+DATA_SPIN_S = 0.05  # longest wait of the data thread before it looks at Foxglove's subscriptions
 FRAME_TYPES = {"reference": ReferenceFrame, "measurement": StageMeasurementFrame, "actuation": ActuationFrame}
 _FRAME_FIELDS = {"reference": ("position", "velocity"),
                  "measurement": ("displacement", "true_displacement", "force_voltage", "charge", "applied_voltage"),
@@ -130,7 +131,11 @@ class FoxgloveBridgeNode(NanoposNode):
     """The bridge (see the module docstring)."""
 
     def __init__(self, node_name: str = "foxglove_bridge", **kwargs: Any) -> None:
-        super().__init__(node_name, SPECS, **kwargs)
+        # The wall clock: stamps come from the messages, and a /clock subscription would wake the
+        # bridge on every frame of the loop (use_sim_time is true for the other nanopos nodes).
+        overrides = [p for p in kwargs.pop("parameter_overrides", []) if p.name != "use_sim_time"]
+        overrides.append(Parameter("use_sim_time", Parameter.Type.BOOL, False))
+        super().__init__(node_name, SPECS, parameter_overrides=overrides, **kwargs)
         self.values = self.parameter_values()
         self._watch_lock = threading.Lock()
         self._watchers: dict[int, set[int]] = {}  # Foxglove channel id -> client ids subscribed
@@ -146,14 +151,23 @@ class FoxgloveBridgeNode(NanoposNode):
             name="nanopos", host=str(self.values["host"]), port=int(self.values["port"]),
             capabilities=[Capability.Parameters], server_listener=_Listener(self), context=self._fox_context)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        # Foxglove (un)subscriptions arrive on the server's threads; the executor's thread picks
-        # them up within RECONCILE_PERIOD_S (EventsExecutor has no guard conditions).
+        # Data path: the subscriptions live on a second node with nothing else (no parameter
+        # services, clients or timers), spun by its own executor in its own thread, so a frame
+        # costs one short wake-up and is taken from DDS at once (readers that let messages pile
+        # up were seen to stall Fast DDS shared-memory delivery on a loaded machine). Foxglove
+        # (un)subscriptions arrive on the server's threads; the data thread applies them.
         self._dirty = threading.Event()
-        self._reconcile_timer = self.create_timer(RECONCILE_PERIOD_S, self._reconcile_if_dirty, clock=steady)
+        self._stopping = threading.Event()
+        self._data_node = rclpy.create_node(f"{node_name}_data", start_parameter_services=False,
+                                            enable_rosout=False, context=self.context)
+        self._data_executor = SingleThreadedExecutor(context=self.context)
+        self._data_executor.add_node(self._data_node)
+        self._data_thread = threading.Thread(target=self._spin_data, name="foxglove-data", daemon=True)
         self._discovery_timer = self.create_timer(float(self.values["discovery_period_s"]), self._discover,
                                                   clock=steady)
         self.get_logger().info(f"foxglove bridge listening on ws://{self.values['host']}:{self.server.port}")
         self._discover()
+        self._data_thread.start()
 
     # -- parameters of the bridge ---------------------------------------------------------------
     def validate_parameters(self, values: Any) -> None:
@@ -212,16 +226,26 @@ class FoxgloveBridgeNode(NanoposNode):
                 elif kind == "events":
                     self._message_view(name, StageEvent, fc.EVENT_SCHEMA, fc.event_record, None,
                                        topics.events_qos())
-        self._reconcile()
+        self._dirty.set()  # new channels may already have Foxglove subscribers
         self.set_status(STATUS_OK, f"{len(self._views)} channels, {len(self.parameters.node_names())} nodes",
                         {"channels": ", ".join(sorted(self._views))})
 
-    def _reconcile_if_dirty(self) -> None:
-        if self._dirty.is_set():
-            self._dirty.clear()
-            self._reconcile()
+    def _spin_data(self) -> None:
+        while not self._stopping.is_set() and self.context.ok():
+            if self._dirty.is_set():
+                self._dirty.clear()
+                self._reconcile()
+            try:
+                self._data_executor.spin_once(timeout_sec=DATA_SPIN_S)
+            except Exception as error:  # noqa: BLE001 - shutdown while waiting ends the thread
+                if self.context.ok() and not self._stopping.is_set():
+                    self.get_logger().error(f"data thread: {error!r}")
+                    continue
+                return
 
     def _reconcile(self) -> None:
+        """Create or drop the ROS subscriptions of each channel after Foxglove's subscriptions
+        (data thread only: the data node's entities are touched by no other thread)."""
         with self._watch_lock:
             watched = {cid for cid, clients in self._watchers.items() if clients}
         for view in self._views.values():
@@ -233,7 +257,7 @@ class FoxgloveBridgeNode(NanoposNode):
             elif not wanted and view.subscriptions:
                 self.get_logger().info(f"{view.channel.topic()}: no Foxglove subscriber, ROS subscriptions dropped")
                 for subscription in view.subscriptions:
-                    self.destroy_subscription(subscription)
+                    self._data_node.destroy_subscription(subscription)
                 view.subscriptions = []
 
     def _loop_view(self, prefix: str) -> None:
@@ -247,8 +271,9 @@ class FoxgloveBridgeNode(NanoposNode):
             expected = [key for key in FRAME_TYPES if f"{prefix}/{key}" in present or key == "measurement"]
             self._joiners[prefix] = LoopJoiner(float(self.values["display_rate_hz"]), expected)
             depth = int(self.values["frame_depth"])
-            return [self.create_subscription(FRAME_TYPES[key], f"{prefix}/{key}", self._frame_callback(prefix, key),
-                                             _best_effort(depth), raw=True) for key in expected]
+            return [self._data_node.create_subscription(FRAME_TYPES[key], f"{prefix}/{key}",
+                                                        self._frame_callback(prefix, key), _best_effort(depth),
+                                                        raw=True) for key in expected]
         self._views[topic] = View(channel, subscribe)
 
     def _frame_callback(self, prefix: str, key: str) -> Callable[[bytes], None]:
@@ -311,13 +336,18 @@ class FoxgloveBridgeNode(NanoposNode):
                 if budget is not None and not budget.take(1.0, time.monotonic()):
                     return
                 channel.log(to_record(msg), log_time=fc.stamp_nanoseconds(msg.header.stamp))
-            return [self.create_subscription(msg_type, topic, callback, qos)]
+            return [self._data_node.create_subscription(msg_type, topic, callback, qos)]
         self._views[topic] = View(channel, subscribe)
 
     def destroy_node(self) -> None:
+        self._stopping.set()
+        if self._data_thread.is_alive():
+            self._data_thread.join(timeout=2.0)
         try:
             self.server.stop()
         finally:
+            self._data_executor.remove_node(self._data_node)
+            self._data_node.destroy_node()
             for view in self._views.values():
                 view.channel.close()
             self.parameters.destroy()
@@ -325,35 +355,8 @@ class FoxgloveBridgeNode(NanoposNode):
 
 
 
-def spin(args: list[str] | None = None) -> int:
-    """Run the bridge until SIGINT/SIGTERM on rclpy's EventsExecutor (callbacks cost a fraction
-    of the default executor's, which walks every entity of the node on each wake-up), in a
-    spin_once loop (shutdown from a signal ends it cleanly)."""
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    try:
-        node = FoxgloveBridgeNode()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:  # a bad parameter value at start-up: one line, exit 1
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
-
-
 def main(args: list[str] | None = None) -> None:
-    if os.environ.get("NANOPOS_FOXGLOVE_EXECUTOR") == "single":  # the default executor, for comparison
-        raise SystemExit(run_node(FoxgloveBridgeNode, args))
-    raise SystemExit(spin(args))
+    raise SystemExit(run_node(FoxgloveBridgeNode, args))
 
 
 if __name__ == "__main__":
