@@ -15,6 +15,6 @@ runs:
     parameters: {pi2_controller: {feedback_limit_v: 1.0, threshold: 1.0}}
   - name: without_anti_windup
     nodes: [pi2_controller]
-    parameters: {pi2_controller: {feedback_limit_v: 1.0e+9, threshold: 1.0e+9}}   # sat() never active: plain PI²
+    parameters: {pi2_controller: {feedback_limit_v: 1000.0, threshold: 1000.0}}   # |u_c| < 110 V: sat() never active, plain PI²
 analysis: {skip_s: 0.0}
 quick: {duration_s: 0.1}

@@ -45,7 +45,9 @@ MODES = ("composed", "distributed")
 _TOP = {"name", "description", "duration_s", "mode", "axis", "stage", "trajectory", "runs", "events", "record",
         "analysis", "quick", "frame_size", "expect", "reproduces"}
 _RUN = {"name", "nodes", "parameters", "stage", "trajectory", "description", "expect"}
-EVENTS = ("payload_on", "payload_off", "fault_sensor_stuck", "fault_sensor_nan", "fault_clear", "saturate")
+# the stage node's events (nanopos_plant.nodes.stage_node.EVENTS), checked here before anything starts
+EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear",
+          "fault_sensor_nan", "fault_sensor_stuck", "saturate")
 
 
 class ExperimentError(ValueError):
@@ -254,9 +256,13 @@ def run_parameters(experiment: Experiment, run: RunSpec, recording: bool) -> dic
         fs_stage["scheduled_events"] = [f"{e['at_s']!r}:{e['event']}:{e['value']!r}" for e in experiment.events]
     if experiment.mode == "distributed":
         fs_stage.setdefault("duration_s", experiment.duration_s)
+    # Every node of the loop runs at the stage's sample rate and checks its gains against the stage.
+    preset = str(fs_stage.get("preset", "table_3_1"))
+    sample_rate = float(fs_stage.get("sample_rate_hz", _preset_sample_rate(preset)))
     trajectory = dict(run.trajectory)
     trajectory.setdefault("axis", experiment.axis)
     trajectory.setdefault("frame_size", experiment.frame_size)
+    trajectory.setdefault("sample_rate_hz", sample_rate)
     document: dict[str, Any] = {
         _full_name(experiment.axis, "stage"): {"ros__parameters": fs_stage},
         _full_name(experiment.axis, "trajectory"): {"ros__parameters": trajectory},
@@ -267,8 +273,20 @@ def run_parameters(experiment: Experiment, run: RunSpec, recording: bool) -> dic
     for node in run.nodes:
         params = dict(run.parameters.get(node, {}))
         params.setdefault("axis", experiment.axis)
+        params.setdefault("sample_rate_hz", sample_rate)
+        params.setdefault("frame_size", experiment.frame_size)
+        params.setdefault("plant_preset", preset)  # ignored by nodes without a closed-loop check
         document[_full_name(experiment.axis, node)] = {"ros__parameters": params}
     return document
+
+
+def _preset_sample_rate(name_or_path: str) -> float:
+    from nanopos_plant.models.stage_file import StageFileError, resolve_stage
+
+    try:
+        return float(resolve_stage(name_or_path).preset.sample_rate_hz)
+    except StageFileError as error:
+        raise ExperimentError(f"stage.preset: {error}") from None
 
 
 def _topics(experiment: Experiment) -> list[str]:

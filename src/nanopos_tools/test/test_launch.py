@@ -53,3 +53,10 @@ def test_errors_name_the_problem(tmp_path):
         load_launch(_write(tmp_path / "d.yaml", {"launch": [{"node": {"pkg": "$(var nope)", "exec": "e"}}]}))
     with pytest.raises(LaunchError, match="'launch:' list"):
         load_launch(_write(tmp_path / "e.yaml", {"nodes": []}))
+
+
+def test_experiment_events_are_the_stage_nodes_events():
+    from nanopos_plant.nodes.stage_node import EVENTS as STAGE_EVENTS
+    from nanopos_tools.experiment import EVENTS
+
+    assert EVENTS == STAGE_EVENTS
