@@ -9,17 +9,21 @@ export MPLBACKEND=Agg
 export PYTHONDONTWRITEBYTECODE=1
 before=$(mktemp)
 ls /dev/shm | sort > "$before" 2>/dev/null || true
-nodes_pattern='nanopos_tools.cli.main|/lib/nanopos_[a-z]+/|test/support/'
-pgrep -f "$nodes_pattern" | sort > "$before.pids" || true
+# Every process the tests start inherits this mark; what still carries it afterwards was left behind.
+export NANOPOS_TEST_RUN="run-$$-$RANDOM"
 python -m pytest "$@"
 status=$?
-# Every test stops what it starts; anything still running from this run is a harness bug: say so, end it.
-leftover=$(comm -13 "$before.pids" <(pgrep -f "$nodes_pattern" | sort) | grep -v "^$$\$" || true)
+leftover=""
+for pid in $(pgrep -f 'python|/lib/nanopos_' || true); do
+  [ "$pid" = "$$" ] && continue
+  if tr '\0' '\n' < "/proc/$pid/environ" 2>/dev/null | grep -qx "NANOPOS_TEST_RUN=$NANOPOS_TEST_RUN"; then
+    leftover="$leftover $pid"
+  fi
+done
 if [ -n "$leftover" ]; then
-  echo "run_tests: $(echo "$leftover" | wc -l) node process(es) left running by the tests; killing them" >&2
-  echo "$leftover" | xargs -r kill -KILL 2>/dev/null || true
+  echo "run_tests: node process(es)$leftover left running by the tests; ending them" >&2
+  kill -KILL $leftover 2>/dev/null || true
 fi
-rm -f "$before.pids"
 # Fast DDS leaves shared-memory segments of processes that died; remove the ones this run made
 # whose owners are gone (Fast DDS keeps a lock file per segment while a process holds it).
 for entry in $(comm -13 "$before" <(ls /dev/shm 2>/dev/null | sort) 2>/dev/null); do
