@@ -7,12 +7,14 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="needs the ROS environment: source env.sh")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent / "support"))
 from ros_listener import Listener  # noqa: E402
@@ -27,7 +29,7 @@ class DiagnosticsListener(Listener):
     def __init__(self, domain_id: int) -> None:
         self.received: list[tuple[float, str, int, str]] = []
         self._guard = threading.Lock()
-        super().__init__(domain_id, "/diagnostics", DiagnosticArray, 50)
+        super().__init__(domain_id, "/diagnostics", DiagnosticArray, QoSProfile(depth=50))
 
     def _on_message(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
@@ -44,7 +46,7 @@ class DiagnosticsListener(Listener):
 def _request(listener: Listener, event: str):
     from nanopos_msgs.srv import RequestStageEvent
 
-    client = listener.node.create_client(RequestStageEvent, "/x/request_stage_event")
+    client: Any = listener.node.create_client(RequestStageEvent, "/x/request_stage_event")
     assert client.wait_for_service(timeout_sec=30), "no /x/request_stage_event service"
     future = client.call_async(RequestStageEvent.Request(event=event, value=0.0))
     deadline = time.monotonic() + 30

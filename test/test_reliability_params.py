@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -78,7 +79,7 @@ def test_out_of_range_and_invalid_values_are_rejected_naming_the_reason_and_old_
 
         stage, trajectory = StageNode(), TrajectoryNode()
         try:
-            cases = [
+            cases: list[tuple[Any, str, Any, str]] = [
                 (stage, "filter_cutoff_hz", 6e4, r"filter_cutoff_hz 60000 must be below fs/2 = 50000 Hz"),
                 (stage, "filter_order", 9, r"filter_order out of range. Min: 1, Max: 8"),  # rclpy checks the range
                 (stage, "payload_on", True, r"payload_on: preset table_3_1 has no payload model"),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from reliability import composed, ros_context, run_frames  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
-STAGE_FILE = {
+STAGE_FILE: dict[str, Any] = {
     "name": "two_mode_scanner", "sample_rate_hz": 50000.0,
     "modes": [{"gain": 0.02, "damping": 0.05, "natural_frequency_hz": 700.0},
               {"gain": 2.0, "damping": 0.02, "natural_frequency_hz": 9000.0}],
