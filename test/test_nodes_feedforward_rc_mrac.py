@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import random
 import re
 import threading
 import time
@@ -30,6 +31,16 @@ from rclpy.qos import QoSProfile  # noqa: E402
 pytestmark = pytest.mark.ros
 
 
+@pytest.fixture
+def ros_session(ros_session):
+    """The shared session on a random domain: the consecutive domain ids of test runs that other people
+    start at the same time collide (seen here: another run's 100 kHz /x/measurement in this test's domain)."""
+    domain = random.SystemRandom().randrange(100, 230)
+    ros_session.domain_id = domain
+    ros_session.env["ROS_DOMAIN_ID"] = str(domain)
+    return ros_session
+
+
 class Topics:
     """One participant in this process keeping every message of several topics (so that they are
     discovered together), spun by a background thread."""
@@ -40,6 +51,7 @@ class Topics:
         self.node = rclpy.create_node("test_topics", context=self.context)
         self.messages: dict[str, list[Any]] = {topic: [] for topic in subscriptions}
         self._lock = threading.Lock()
+        self._clients: dict[str, AsyncParameterClient] = {}
         for topic, (msg_type, qos) in subscriptions.items():
             self.node.create_subscription(msg_type, topic, lambda msg, t=topic: self._keep(t, msg), qos)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -69,15 +81,22 @@ class Topics:
     def get_parameter(self, node: str, name: str) -> Any:
         return parameter_value_to_python(self._call(node, lambda client: client.get_parameters([name])).values[0])
 
-    def _call(self, node: str, request: Any, timeout_s: float = 30.0) -> Any:
-        client = AsyncParameterClient(self.node, node)
+    def _call(self, node: str, request: Any, timeout_s: float = 40.0) -> Any:
+        """Send the request, and again every 5 s without an answer: wait_for_services only sees the request
+        topic matched, a response sent before its return path is matched is lost (requests here are idempotent)."""
+        client = self._clients.get(node)
+        if client is None:
+            client = self._clients[node] = AsyncParameterClient(self.node, node)
         assert client.wait_for_services(timeout_sec=timeout_s), f"no parameter services of {node}"
-        future = request(client)
         deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert future.done(), f"no answer from {node}"
-        return future.result()
+        while time.monotonic() < deadline:
+            future = request(client)
+            resend = time.monotonic() + 5.0
+            while not future.done() and time.monotonic() < min(resend, deadline):
+                time.sleep(0.02)
+            if future.done():
+                return future.result()
+        raise AssertionError(f"no answer from {node} within {timeout_s} s (graph: {self.node.get_node_names()})")
 
     def close(self) -> None:
         self._stop = True
@@ -137,7 +156,7 @@ def _kernel_hysteresis_run() -> dict[str, Any]:
     from nanopos_plant.models.trajectories import ModifiedTriangle
 
     dc_gain = float(get_preset("table_2_1").model.dc_gain())
-    truth = ColemanHodgdon(table_2_1_params("5um_5hz").with_linear_gain(dc_gain))
+    truth = ColemanHodgdon(table_2_1_params("5um_5hz").on_stage(dc_gain))
     true_du: list[float] = []
 
     class Recorded:
@@ -151,7 +170,7 @@ def _kernel_hysteresis_run() -> dict[str, Any]:
 
     stage = SimulatedStage("table_2_1", CH2_FS, seed=CH2_SEED, input_nonlinearities=[Recorded()])  # type: ignore[list-item]
     law = HysteresisCompensation(HysteresisCompensationParams.from_hysteresis(
-        table_2_1_params("5um_5hz").with_linear_gain(dc_gain)), CH2_FS)
+        table_2_1_params("5um_5hz").on_stage(dc_gain)), CH2_FS)
     estimated: list[float] = []
 
     class Compensator:
@@ -247,7 +266,9 @@ def test_rc_period_changes_go_through_set_period_and_an_over_long_period_is_reje
             "nanopos_bringup", "loop", "-p", "nodes:=[stage, trajectory, rc_controller]", "-p", "preset:=table_4_1",
             "-p", "sample_rate_hz:=100000.0", "-p", "frequency_hz:=25.0", "-p", "amplitude_m:=5.0e-6",
             "-p", "reference_period_s:=0.04", "-p", "follow_trajectory:=/trajectory",
-            "-p", "real_time_factor:=0.01")  # paced at 10 frames/s: the frame boundaries come 0.1 s apart
+            # paced at 5 frames/s (the Python RC law takes ~40 ms of CPU per 1 ms frame): the process idles
+            # between frames, so its services answer at once and the CLI/DDS discovery keeps up on a loaded machine
+            "-p", "real_time_factor:=0.005")
         assert loop.wait_for_output("composed loop running", 30), loop.output()
         assert "delay line 3969.229 samples" in loop.output()  # (0.04 s − τ_δ 3.07709e-4 s)·100 kHz
 
@@ -304,7 +325,8 @@ def test_mrac_estimates_approach_the_payload_stage_and_status_reaches_diagnostic
         assert loop.wait_for_output("composed loop running", 30), loop.output()
         done = ros_session.wait_until(
             lambda: any(m.sample >= MRAC_SAMPLES for m in listener.get("/x/estimates")), 40)
-        assert done, loop.output()
+        assert done, (f"{len(listener.get('/x/estimates'))} estimates, {len(listener.get('/x/measurement'))} "
+                      f"measurement frames received\n{loop.output()[-3000:]}")
         received = sorted(listener.get("/x/estimates"), key=lambda m: m.sample)
         first, last = received[0], received[-1]
         assert last.method == "mrac" and list(last.names) == ["b0", "a1", "a0", "f0_hz", "zeta", "dc_gain"]

@@ -11,8 +11,10 @@ with the observer η̂_h of (2.13) and online RLS estimates of θ = [α, β, γ]
 the trajectory the loop is open (nodes: [stage, trajectory, hysteresis_compensator]); with a
 feedback node (di_controller, pi_controller, ...) the feedback law adds its output to u_h.
 
-Defaults: the estimators start at the Table 2.1 "5.0 µm @ 5.0 Hz" set (as the runs of §2.4.1) with
-K̂(0) = the DC gain of `plant_preset` (default table_2_1, 50 kHz), W_p at 2.5 kHz (§2.5), κ_f = 2 1/s.
+Defaults: the estimators start at the Table 2.1 "5.0 µm @ 5.0 Hz" set (as the runs of §2.4.1) moved
+onto `plant_preset` as the stage node moves it (`on_stage`: β, γ scaled to the preset's DC gain,
+K̂(0) = that gain; default table_2_1 at 50 kHz, where the row is unchanged), W_p at 2.5 kHz (§2.5),
+κ_f = 2 1/s.
 
 Topics (axis namespace):
   publishes  /<axis>/hysteresis  nanopos_msgs/HysteresisState, every frame: `disturbance` holds, per
@@ -54,7 +56,7 @@ ESTIMATE_UNITS = ("1/V", "m/V", "m/V^2", "m/V", "m/V")
 
 
 def _defaults(preset: StagePreset) -> HysteresisCompensationParams:
-    start = table_2_1_params(START_SET).with_linear_gain(float(preset.model.dc_gain()))
+    start = table_2_1_params(START_SET).on_stage(float(preset.model.dc_gain()))  # as the stage node places it
     return HysteresisCompensationParams.from_hysteresis(start)
 
 
