@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -18,12 +19,16 @@ from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-_domains = itertools.count(int(os.environ.get("ROS_DOMAIN_ID", "30")) % 40 * 4 + 60)
+# Domains 60–229, in a random order per test run: consecutive ids would make two runs on one
+# machine (a developer's and CI's, or two helpers') meet in the same domain.
+_order = list(range(60, 230))
+random.Random(os.getpid() ^ time.time_ns()).shuffle(_order)
+_domains = itertools.cycle(_order)
 
 
 def next_domain_id() -> int:
     """A domain id unused by earlier tests of this run (Fast DDS accepts 0–232)."""
-    return 60 + (next(_domains) - 60) % 170
+    return next(_domains)
 
 
 def ros_environment(domain_id: int, **extra: str) -> dict[str, str]:
