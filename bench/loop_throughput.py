@@ -15,7 +15,8 @@ Measured, for each law:
              the trajectory and the noise precomputed) over the whole run: the practical limit
   python-control: control.forced_response of the discretised linear closed loop (no
              quantisation, noise, hysteresis or clamping), same length
-Targets: fused ClosedLoop.run >= 100 000 samples/s, and >= 25 % of the reference loop.
+Targets: fused ClosedLoop.run >= 100 000 samples/s, and >= 25 % of the reference loop. Also shown:
+run_frame() called frame by frame (a LoopFrame per frame, as the nodes do), for information.
 Every timing is the best of a few repeats (the machine is shared). The reference loop's output is
 checked against ClosedLoop's to show it computes the same numbers.
 """
@@ -257,12 +258,20 @@ def main() -> None:
         ref = Reference(scheme, N_FUSED)
         ref.run()
         loops = {n_frame: make_loop(scheme, frame_size=n_frame) for n_frame in (100, 1000)}
-        rates: dict[str, float] = {"ref": 0.0, "fused100": 0.0, "fused1000": 0.0}
+        by_frame = make_loop(scheme, frame_size=100)
+        by_frame.run_frame()
+
+        def frame_by_frame(loop: ClosedLoop = by_frame) -> None:
+            for _ in range(N_FUSED // 100):
+                loop.run_frame()
+
+        rates: dict[str, float] = {"ref": 0.0, "fused100": 0.0, "fused1000": 0.0, "frames100": 0.0}
         for _ in range(REPEATS):  # interleaved, so a busy moment of the shared machine hits all alike
             rates["ref"] = max(rates["ref"], best_rate(ref.run, N_FUSED, repeats=1))
             for n_frame, loop in loops.items():
                 rate = best_rate(partial(loop.run, N_FUSED), N_FUSED, repeats=1)
                 rates[f"fused{n_frame}"] = max(rates[f"fused{n_frame}"], rate)
+            rates["frames100"] = max(rates["frames100"], best_rate(frame_by_frame, N_FUSED, repeats=1))
         rate_ref = rates["ref"]
         traj = loops[100].trajectory
 
@@ -289,6 +298,7 @@ def main() -> None:
         rows = (
             ("ClosedLoop.run, fused compiled frame, frame_size 100", rates["fused100"]),
             ("ClosedLoop.run, fused compiled frame, frame_size 1000", rates["fused1000"]),
+            ("run_frame() frame by frame, frame_size 100 (as nodes)", rates["frames100"]),
             ("ClosedLoop.run, Python per-sample path (compiled=False)", rates["python"]),
             ("reference: one tight numba loop (same mathematics)", rate_ref),
             ("python-control forced_response (linear loop only)", rates["control"]),
