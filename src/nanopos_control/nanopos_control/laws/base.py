@@ -46,6 +46,7 @@ class LinearControlLaw(ABC):
             raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
         self.sample_rate_hz = float(sample_rate_hz)
         self._state: NDArray[np.float64] = np.zeros(0)
+        self._matrices: tuple[NDArray[np.float64], ...] | None = None
         self._rebuild()
 
     @abstractmethod
@@ -61,7 +62,17 @@ class LinearControlLaw(ABC):
         self,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """(A, B, C, D) of the law discretised at the sample rate (the fused loop uses these)."""
-        return self._a, self._b, self._c, self._d
+        return self._discrete()
+
+    def _discrete(
+        self,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        # Discretised on first use: analysis and tuning build many laws and only need controller_lti().
+        if self._matrices is None:
+            dsys = control.c2d(self._continuous, 1.0 / self.sample_rate_hz, method=self.discretisation)
+            self._matrices = tuple(np.asarray(m, dtype=float) for m in (dsys.A, dsys.B, dsys.C, dsys.D))
+        a, b, c, d = self._matrices
+        return a, b, c, d
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -72,7 +83,7 @@ class LinearControlLaw(ABC):
     def state(self, value: NDArray[np.float64]) -> None:
         """Set x_k (copied); its shape must be (n,) with n the order of `discrete_matrices()`."""
         x = np.array(value, dtype=float)
-        n = self._a.shape[0]
+        n = self._order
         if x.shape != (n,):
             raise ValueError(f"{type(self).__name__}.state must have shape ({n},), got {x.shape}")
         self._state = x
@@ -86,22 +97,21 @@ class LinearControlLaw(ABC):
                 f"(r, {', '.join(self.measurement_channels)}) and 1 output, "
                 f"got {sys.ninputs} inputs and {sys.noutputs} outputs"
             )
-        dsys = control.c2d(sys, 1.0 / self.sample_rate_hz, method=self.discretisation)
-        self._a = np.asarray(dsys.A, dtype=float)
-        self._b = np.asarray(dsys.B, dtype=float)
-        self._c = np.asarray(dsys.C, dtype=float)
-        self._d = np.asarray(dsys.D, dtype=float)
-        if self._state.shape != (self._a.shape[0],):
-            self._state = np.zeros(self._a.shape[0])
+        self._continuous = sys
+        self._matrices = None
+        self._order = int(sys.nstates)  # c2d keeps the order (ZOH and Tustin alike)
+        if self._state.shape != (self._order,):
+            self._state = np.zeros(self._order)
 
     def reset(self) -> None:
-        self._state = np.zeros(self._a.shape[0])
+        self._state = np.zeros(self._order)
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
+        a, b, c, d = self._discrete()
         inputs = np.empty(1 + len(self.measurement_channels))
         inputs[0] = reference.position
         for i, name in enumerate(self.measurement_channels):
             inputs[i + 1] = measurement.channel(name)
-        output = float(self._c[0] @ self._state + self._d[0] @ inputs)
-        self._state = self._a @ self._state + self._b @ inputs
+        output = float(c[0] @ self._state + d[0] @ inputs)
+        self._state = a @ self._state + b @ inputs
         return output
