@@ -213,29 +213,18 @@ def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
 
 def shipped_experiments() -> dict[str, Path]:
     """The experiments shipped in nanopos_bringup (share/…/experiments, or the source tree)."""
-    folders = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    from nanopos_tools.shipped import shipped_files
 
-        folders.append(Path(get_package_share_directory("nanopos_bringup")) / "experiments")
-    except Exception:  # noqa: BLE001 - not built: fall back to the source tree
-        pass
-    folders.append(Path(__file__).resolve().parents[2] / "nanopos_bringup" / "experiments")
-    found: dict[str, Path] = {}
-    for folder in folders:
-        if folder.is_dir():
-            for file in sorted(folder.glob("*.yaml")):
-                found.setdefault(file.stem, file.resolve())
-    return found
+    return shipped_files("experiments")
 
 
 def resolve_experiment(name_or_path: str) -> Path:
-    path = Path(name_or_path)
-    if path.is_file():
+    from nanopos_tools.shipped import resolve_shipped
+
+    path = resolve_shipped("experiments", name_or_path)
+    if path is not None:
         return path
     shipped = shipped_experiments()
-    if name_or_path in shipped:
-        return shipped[name_or_path]
     raise ExperimentError(f"no experiment file {name_or_path!r} (shipped: {', '.join(shipped) or 'none'})")
 
 

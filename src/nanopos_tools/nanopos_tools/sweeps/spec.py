@@ -512,28 +512,17 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
 def shipped_sweeps() -> dict[str, Path]:
     """The sweeps shipped in nanopos_bringup (share/…/sweeps, or the source tree)."""
-    folders = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    from nanopos_tools.shipped import shipped_files
 
-        folders.append(Path(get_package_share_directory("nanopos_bringup")) / "sweeps")
-    except Exception:  # noqa: BLE001 - not built or not installed: the source tree still has them
-        pass
-    folders.append(Path(__file__).resolve().parents[3] / "nanopos_bringup" / "sweeps")
-    found: dict[str, Path] = {}
-    for folder in folders:
-        if folder.is_dir():
-            for file in sorted(folder.glob("*.yaml")):
-                found.setdefault(file.stem, file.resolve())
-    return found
+    return shipped_files("sweeps")
 
 
 def resolve_sweep(name_or_path: str) -> Path:
     """A sweep file path, or the shipped sweep of that name."""
-    path = Path(name_or_path)
-    if path.is_file():
+    from nanopos_tools.shipped import resolve_shipped
+
+    path = resolve_shipped("sweeps", name_or_path)
+    if path is not None:
         return path
     shipped = shipped_sweeps()
-    if name_or_path in shipped:
-        return shipped[name_or_path]
     raise SweepError(f"no sweep file {name_or_path!r} (shipped: {', '.join(shipped) or 'none'})")
