@@ -16,7 +16,7 @@ status=$?
 leftover=""
 for pid in $(pgrep -f 'python|/lib/nanopos_' || true); do
   [ "$pid" = "$$" ] && continue
-  if tr '\0' '\n' < "/proc/$pid/environ" 2>/dev/null | grep -qx "NANOPOS_TEST_RUN=$NANOPOS_TEST_RUN"; then
+  if { tr '\0' '\n' < "/proc/$pid/environ"; } 2>/dev/null | grep -qx "NANOPOS_TEST_RUN=$NANOPOS_TEST_RUN"; then
     leftover="$leftover $pid"
   fi
 done
