@@ -205,9 +205,15 @@ def preset_names() -> tuple[str, ...]:
 
 
 def get_preset(name: str) -> StagePreset:
-    """The preset called `name` (see preset_names())."""
+    """The preset called `name` (see preset_names()), or a user's stage YAML file when `name` is a
+    path ending .yaml/.yml (nanopos_plant.models.stage_file), so a file works wherever a name does."""
+    if name not in _BUILDERS and str(name).endswith((".yaml", ".yml")):
+        from nanopos_plant.models.stage_file import load_stage_file  # stage_file imports this module
+
+        return load_stage_file(name).preset
     try:
         builder = _BUILDERS[name]
     except KeyError:
-        raise ValueError(f"unknown stage preset {name!r}; choose from {', '.join(_BUILDERS)}") from None
+        raise ValueError(f"unknown stage preset {name!r}; choose from {', '.join(_BUILDERS)}, "
+                         "or give a stage YAML file") from None
     return builder()
