@@ -58,3 +58,15 @@ def test_unknown_node_in_the_loop_is_a_one_line_error(ros_session):
     loop.process.wait(timeout=30)
     assert loop.process.returncode == 1
     assert "no node 'no_such'" in loop.output()
+
+
+def test_identifier_and_recorder_run_alone_and_exit_cleanly_on_sigint(ros_session, tmp_path):
+    # The nodes of nanopos_ident and nanopos_tools, started the `ros2 run` way.
+    identifier = ros_session.start_node("nanopos_ident", "identifier", "-p", "sample_rate_hz:=10000.0")
+    recorder = ros_session.start_node("nanopos_tools", "recorder", "-p", f"output:={tmp_path / 'bag'}",
+                                      "-p", "topics:=[/x/measurement]")
+    assert _graph_has(ros_session, {"/identifier", "/recorder"})
+    assert _get(ros_session, "/identifier", "sample_rate_hz") == 10000.0
+    assert _interrupt(identifier) == 0, identifier.output()
+    assert _interrupt(recorder) == 0, recorder.output()
+    assert (tmp_path / "bag" / "metadata.yaml").is_file()  # finalised on SIGINT
