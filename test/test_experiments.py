@@ -63,3 +63,20 @@ def test_demo_runs_records_analyses_and_reports(tmp_path, ros_session):
     assert run["metrics"]["missing_samples"]["/x/measurement"] == 0  # nothing lost to the recorder
     assert Path(tmp_path / document["report"]).is_file()
     assert "[1/1] di" in result.stderr  # progress on stderr, one JSON document on stdout
+
+
+def test_an_experiment_runs_distributed_on_request(tmp_path, ros_session):
+    # The demo's DI loop, each node its own process in lockstep over DDS (slow by nature: 10 ms).
+    source = shipped_experiments()["demo"].read_text()
+    short = source.replace("duration_s: 0.25", "duration_s: 0.01").replace("skip_s: 0.05", "skip_s: 0.002")
+    short = short.replace("name: demo", "name: demo_distributed")
+    (tmp_path / "demo_distributed.yaml").write_text(short)
+    result = subprocess.run([sys.executable, "-m", "nanopos_tools.cli.main", "experiment", "run",
+                             "demo_distributed.yaml", "--mode", "distributed", "--json"], cwd=tmp_path,
+                            env=ros_session.env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    document = json.loads(result.stdout)
+    assert document["mode"] == "distributed"
+    metrics = document["runs"][0]["metrics"]
+    assert metrics["samples"] == 1000 and metrics["missing_samples"]["/x/measurement"] == 0
+    assert "distributed loop of stage, trajectory, di_controller" in result.stderr
