@@ -42,11 +42,16 @@ FILTER_ORDER = 2  # W_r = W_a are second-order Butterworth filters (6.2)
 
 
 class ModeLike(Protocol):
-    """A vibration mode of (3.2): β_i (m s⁻² V⁻¹), ζ_i, ω_i (rad/s)."""
+    """A vibration mode of (3.2): β_i (m s⁻² V⁻¹), ζ_i, ω_i (rad/s); read-only (frozen Mode fits)."""
 
-    gain: float
-    damping: float
-    natural_frequency: float
+    @property
+    def gain(self) -> float: ...
+
+    @property
+    def damping(self) -> float: ...
+
+    @property
+    def natural_frequency(self) -> float: ...
 
 
 # --------------------------------------------------------------------------------------------
