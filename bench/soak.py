@@ -15,7 +15,11 @@ recorder with SIGINT, reads the bag back and checks:
   sample of each = end of the previous), none twice;
 - every parameter change was accepted;
 - memory flat: each process' RSS at the end is within `--rss-growth-mb` of its value after the
-  first minute (start-up allocations and the first discovery are done by then).
+  first minute (start-up allocations and the first discovery are done by then). The trajectory
+  node's reference topic is transient-local with a history of 1000 frames (topics.FRAME_DEPTH),
+  so its RSS rises by ~3.5 MB until 1000 frames are held (~2 min at ~800 samples/s), then stays;
+- no other node on the domain (cross-talk with a test run on the same ROS_DOMAIN_ID stalls the
+  lockstep: the default domain 231 is outside the range the test suite uses).
 It prints the figures and PASS/FAIL. The test suite does not run it.
 """
 from __future__ import annotations
@@ -36,6 +40,7 @@ for _pkg in sorted((pathlib.Path(__file__).resolve().parents[1] / "src").iterdir
 
 GAINS = (6.68e10, 5.0e10)  # V/(m s): Table 3.6 and a lower accepted value
 SAMPLE_PERIOD_S = 10.0
+EXPECTED_NODES = {"/stage", "/trajectory", "/di_controller", "/loop", "/recorder", "/soak_parameter_setter"}
 TOPICS = ["/x/measurement", "/x/loop_statistics", "/x/stage_events", "/diagnostics"]
 
 
@@ -149,14 +154,20 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=10.0, help="wall-clock length of the run (default 10)")
     parser.add_argument("--rss-growth-mb", type=float, default=5.0,
                         help="largest RSS growth of a process from minute 1 to the end (default 5 MB)")
-    parser.add_argument("--domain", type=int, default=150 + os.getpid() % 60, help="ROS_DOMAIN_ID")
+    parser.add_argument("--domain", type=int, default=231,
+                        help="ROS_DOMAIN_ID (default 231: outside the 20-229 the test suite uses)")
     parser.add_argument("--keep", action="store_true", help="keep the bag and the logs")
+    parser.add_argument("--udp", action="store_true",
+                        help="Fast DDS over UDPv4 only (FASTDDS_BUILTIN_TRANSPORTS): no /dev/shm segments that a "
+                             "cleanup elsewhere on a shared machine could remove under the running processes")
     args = parser.parse_args()
 
     from nanopos_tools.bags import read_topics
     from nanopos_tools.testing import ros_environment
 
-    env = ros_environment(args.domain)
+    env = ros_environment(args.domain, **({"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"} if args.udp else {}))
+    if args.udp:
+        os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"  # this process' parameter client too
     work = pathlib.Path(tempfile.mkdtemp(prefix="nanopos-soak-"))
     bag = work / "bag"
     logs = {name: open(work / f"{name}.log", "w+b") for name in ("recorder", "loop")}  # noqa: SIM115
@@ -167,8 +178,10 @@ def main() -> int:
                             env=env, stdout=logs["loop"], stderr=subprocess.STDOUT, start_new_session=True)
     setter = ParameterSetter(args.domain)
     series: dict[str, list[tuple[float, float]]] = {}
-    print(f"soak: {args.minutes:g} min distributed DI loop + recorder on domain {args.domain}; work dir {work}")
+    print(f"soak: {args.minutes:g} min distributed DI loop + recorder on domain {args.domain}"
+          f"{' (UDPv4 only)' if args.udp else ''}; work dir {work}")
     codes: dict[str, int] = {}
+    strangers: set[str] = set()  # other nodes on the domain would mean cross-talk
     try:
         if not setter.ready(180.0):
             print("FAIL: the controller's parameter services never appeared")
@@ -193,6 +206,8 @@ def main() -> int:
                     rss = _rss_mb(proc)
                     if rss is not None:
                         series.setdefault(name, []).append((now - t0, rss))
+                graph = {f"{ns.rstrip('/')}/{n}" for n, ns in setter.node.get_node_names_and_namespaces()}
+                strangers |= graph - EXPECTED_NODES
                 next_sample += SAMPLE_PERIOD_S
             setter.executor.spin_once(timeout_sec=max(0.0, t0 + i - time.monotonic()))
             while time.monotonic() < t0 + i:
@@ -219,7 +234,8 @@ def main() -> int:
     watchdog = int(stats.scalars["watchdog_trips"][-1]) if stats is not None and stats.count else -1
     wall = args.minutes * 60.0
 
-    print(f"\nexit codes: {codes}   tracebacks: {crashes or 'none'}")
+    print(f"\nexit codes: {codes}   tracebacks: {crashes or 'none'}   other nodes on the domain: "
+          f"{sorted(strangers) or 'none'}")
     print(f"parameter changes: {setter.sent} sent, {setter.accepted} accepted, {len(setter.rejected)} rejected"
           f"{' (' + setter.rejected[0] + ')' if setter.rejected else ''}; slowest reply {setter.latency_max_s:.3f} s")
     print(f"stage: {stepped} samples stepped ({stepped / 100e3:.2f} s simulated, {stepped / wall:.0f} samples/s "
@@ -249,6 +265,7 @@ def main() -> int:
         "every change accepted": setter.sent > 0 and setter.accepted == setter.sent,
         "memory flat": bool(growth) and all(g <= args.rss_growth_mb for g in growth.values()),
         "no watchdog trip": watchdog == 0,
+        "no other node on the domain": not strangers,
     }
     for name, ok in checks.items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")
