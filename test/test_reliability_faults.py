@@ -7,6 +7,7 @@ through the stage's request_stage_event handler (what a service call runs).
 """
 from __future__ import annotations
 
+import json
 import re
 import signal
 import sys
@@ -168,19 +169,20 @@ def test_stalled_controller_trips_the_watchdog_and_the_lockstep_recovers_when_it
     ros_session.start_node("nanopos_plant", "trajectory")
     controller = ros_session.start_node("nanopos_control", "di_controller")
     assert stage.wait_for_output("lockstep running", 60), stage.output()
+    # the watchdog applies once the first u_k came (before, a slow start is no fault): a first frame
+    first = ros_session.nanopos("topic", "echo", "/x/loop_statistics", "--once", "--json", "--timeout", "60")
+    assert first.returncode == 0, first.stderr
     controller.signal(signal.SIGSTOP)
     assert stage.wait_for_output("holding 0 V", 30), stage.output()
     hold = re.search(r"holding 0 V at sample (\d+)", stage.output())
     assert hold, stage.output()
     held = int(hold.group(1))
     controller.signal(signal.SIGCONT)
-    assert stage.wait_for_output("left the safe state", 30), stage.output()
+    assert stage.wait_for_output("left the safe state", 30), stage.output() + "\ncontroller:\n" + controller.output()
     assert "the controllers answer again" in stage.output()
 
     def running_past_the_hold():
         out = ros_session.nanopos("topic", "echo", "/x/loop_statistics", "--once", "--json", "--timeout", "20")
-        import json
-
         lines = out.stdout.splitlines()
         record = json.loads(lines[0]) if lines else None
         return record if record and record["samples"] > held + 1000 else None

@@ -888,7 +888,10 @@ class StageNode(NanoposNode):
         """Publish y_k and wait for the u_k of every source; None on a watchdog timeout.
 
         Before the first u ever arrived, y_k is republished every 0.5 s (a controller that matched
-        late missed it) and no timeout applies; afterwards `actuation_timeout_s` does.
+        late missed it) and no timeout applies; afterwards `actuation_timeout_s` does. /clock is
+        republished every 0.5 s of waiting: a trajectory node that matched the stage's /clock late
+        (volatile: it missed the earlier ones) learns how far the loop is and publishes the reference
+        frames the controllers wait for.
         """
         msg = frames.measurement_sample_msg(k, self.sample_rate_hz, y)
         self._lockstep_pub.publish(msg)
@@ -902,8 +905,10 @@ class StageNode(NanoposNode):
             now = time.monotonic()
             if started and now - start > timeout:
                 return None
-            if not started and now > republish:
-                self._lockstep_pub.publish(msg)
+            if now > republish:
+                if not started:
+                    self._lockstep_pub.publish(msg)
+                self.publish_clock(self.kernel.k)
                 republish = now + 0.5
             executor.spin_once(timeout_sec=0.05)
         return None
@@ -1039,6 +1044,7 @@ class StageNode(NanoposNode):
                     self._set_phase(waiting)
             if now - last_stats > 1.0:
                 self.publish_statistics()
+                self.publish_clock(self.kernel.k)  # see _wait_for_u: the reference must get ahead
                 last_stats = now
         self._inbox = {k: v for k, v in self._inbox.items() if k >= self.kernel.k}
 
