@@ -24,12 +24,18 @@ if [ -n "$leftover" ]; then
   echo "run_tests: node process(es)$leftover left running by the tests; ending them" >&2
   kill -KILL $leftover 2>/dev/null || true
 fi
-# Fast DDS leaves shared-memory segments of processes that died; remove the ones this run made
-# whose owners are gone (Fast DDS keeps a lock file per segment while a process holds it).
+# Fast DDS leaves shared-memory segments of processes that died. Remove the ones this run made
+# that no live process still maps or holds open: another run on this machine may be using the rest.
+in_use=$(mktemp)
+{ cat /proc/[0-9]*/maps 2>/dev/null | grep -o '/dev/shm/[^ ]*'
+  ls -l /proc/[0-9]*/fd 2>/dev/null | grep -o '/dev/shm/[^ ]*'; } | sort -u > "$in_use"
 for entry in $(comm -13 "$before" <(ls /dev/shm 2>/dev/null | sort) 2>/dev/null); do
   case "$entry" in
-    fastrtps_*|fastdds_*|sem.fastrtps_*|sem.fastdds_*) rm -f "/dev/shm/$entry" ;;
+    fastrtps_*|fastdds_*|sem.fastrtps_*|sem.fastdds_*)
+      base="/dev/shm/${entry%_el}"
+      grep -qx -e "/dev/shm/$entry" -e "$base" "$in_use" || rm -f "/dev/shm/$entry" ;;
   esac
 done
+rm -f "$in_use"
 rm -f "$before"
 exit $status
