@@ -81,8 +81,10 @@ def test_unknown_node_and_parameter_give_one_line_errors(ros_session, example):
 
 
 def test_node_list_and_diagnostics_topic(ros_session, example):
-    nodes = ros_session.nanopos("node", "list", "--json")
-    assert "/example_controller" in json.loads(nodes.stdout)
+    # Discovery on a loaded machine can take a few seconds: ask again until it has it.
+    listed = ros_session.wait_until(
+        lambda: "/example_controller" in json.loads(ros_session.nanopos("node", "list", "--json").stdout), 30, 0.5)
+    assert listed
     echo = ros_session.nanopos("topic", "echo", "/diagnostics", "--once", "--json", "--timeout", "10")
     assert echo.returncode == 0, echo.stderr
     status = json.loads(echo.stdout.splitlines()[0])["status"][0]

@@ -44,8 +44,15 @@ def add_parsers(subparsers: Any) -> None:
 
 def run_node(args: argparse.Namespace) -> int:
     with cli_node() as (node, executor):
+        # Discovery has no end signal: wait the given time, then on while the list still grows.
         wait_for(node, executor, lambda: False, args.discovery)
         names = node_names(node)
+        while True:
+            wait_for(node, executor, lambda: False, 0.5)
+            grown = node_names(node)
+            if grown == names:
+                break
+            names = grown
         print(json.dumps(names) if args.json else "\n".join(names))
     return 0
 
