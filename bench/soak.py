@@ -21,6 +21,11 @@ recorder with SIGINT, reads the bag back and checks:
 - no other node on the domain (cross-talk with a test run on the same ROS_DOMAIN_ID stalls the
   lockstep: the default domain 231 is outside the range the test suite uses).
 It prints the figures and PASS/FAIL. The test suite does not run it.
+
+On a machine where test runs go on at the same time, use `--udp`: `scripts/run_tests.sh` removes
+the Fast DDS shared-memory segments that appeared during its run, including those of this soak's
+live processes, and every inter-process delivery of the soak then stops at once (seen here: the
+stage's watchdog trips, nothing more reaches the recorder).
 """
 from __future__ import annotations
 
