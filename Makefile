@@ -6,7 +6,7 @@ ENV := source env.sh &&
 KERNEL_SOURCES := $(shell find src -path '*/nanopos_*/models/*.py' -o -path '*/nanopos_*/laws/*.py' \
                     -o -path '*/nanopos_control/analysis/*.py' -o -path '*/nanopos_control/tuning/*.py' | sort)
 
-.PHONY: help setup build demo test lint pytest bench clean
+.PHONY: help setup build demo test lint pytest bench soak clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/'
@@ -28,8 +28,11 @@ lint: setup  ## ruff on everything, mypy on the kernels
 pytest: setup
 	@$(ENV) bash scripts/run_tests.sh $(PYTEST_ARGS)
 
-bench: setup  ## every benchmark in bench/, each printing ratios measured side by side
-	@$(ENV) for b in bench/*.py; do echo "== $$b"; python $$b || exit 1; done
+bench: setup  ## every benchmark in bench/ but the soak, each printing ratios measured side by side
+	@$(ENV) for b in bench/*.py; do [ "$$b" = bench/soak.py ] && continue; echo "== $$b"; python $$b || exit 1; done
+
+soak: setup  ## the 10-minute distributed soak with the recorder and live parameter changes
+	@$(ENV) python bench/soak.py --minutes 10
 
 clean:  ## remove build products (keeps the venv)
 	rm -rf build install log

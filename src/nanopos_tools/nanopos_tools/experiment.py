@@ -179,7 +179,10 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
         at = _float(event["at_s"], f"{where}.at_s", 0.0)
         if at >= duration:
             raise ExperimentError(f"{where}.at_s: {at} s is not before the end of the run ({duration} s)")
-        events.append({"at_s": at, "event": event["event"], "value": float(event.get("value", 0.0))})
+        value = float(event.get("value", 0.0))
+        if event["event"] == "saturate" and not value > 0:
+            raise ExperimentError(f"{where}.value: saturate needs the command limit in V (> 0), got {value}")
+        events.append({"at_s": at, "event": event["event"], "value": value})
     record = data.get("record") or {"topics": "all"}
     topics = record.get("topics", "all") if isinstance(record, dict) else None
     if topics != "all" and not (isinstance(topics, list) and all(isinstance(t, str) for t in topics)):

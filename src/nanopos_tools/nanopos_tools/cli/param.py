@@ -28,7 +28,8 @@ def add_parser(subparsers: Any) -> None:
     parser = subparsers.add_parser("param", help="list, get, set, describe, dump or load node parameters")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node (default 5)")
+    common.add_argument("--timeout", type=float, default=15.0,
+                        help="seconds to wait for the node and its answers (default 15; discovery is slow under load)")
     common.add_argument("--json", action="store_true", help="machine-readable output on stdout")
     p = verbs.add_parser("list", parents=[common], help="parameter names of a node")
     p.add_argument("node")
