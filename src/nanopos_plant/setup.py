@@ -18,7 +18,7 @@ data_files = [
     ('share/' + package_name, ['package.xml']),
 ]
 # Launch, parameter, experiment, preset and layout files ship in share/<pkg>/<folder>.
-for folder in ('launch', 'config', 'experiments', 'presets', 'layouts', 'sweeps'):
+for folder in ('launch', 'config', 'experiments', 'presets', 'layouts', 'sweeps', 'imaging'):
     files = sorted(str(f.relative_to(here)) for f in (here / folder).glob('*') if f.is_file())
     if files:
         data_files.append((f'share/{package_name}/{folder}', files))

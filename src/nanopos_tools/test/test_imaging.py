@@ -201,3 +201,20 @@ def test_cli_scan_and_compare_quick(tmp_path: Path, capsys: pytest.CaptureFixtur
     doc = json.loads(capsys.readouterr().out)
     assert [r["scheme"] for r in doc["runs"]] == ["ideal", "feedforward", "di"]
     assert Path(doc["figure"]).stat().st_size > 1000
+
+
+def test_the_shipped_imaging_experiment_drives_the_comparison(tmp_path):
+    # issue 13 item 4: the shipped grating experiment (10 and 80 lines/s, five schemes), quick size.
+    import json as _json
+    import subprocess as _subprocess
+    import sys as _sys
+
+    result = _subprocess.run([_sys.executable, "-m", "nanopos_tools.cli.main", "image", "compare", str(tmp_path),
+                              "--experiment", "grating_comparison", "--quick", "--no-bags", "--json"],
+                             capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    document = _json.loads(result.stdout)
+    runs = {(r["scheme"], r["line_rate_hz"]) for r in document["runs"]}
+    for scheme in ("feedforward", "hysteresis", "di", "mrc", "di_rc"):
+        assert {(scheme, 10.0), (scheme, 80.0)} <= runs
+    assert (tmp_path / "comparison.png").stat().st_size > 10_000

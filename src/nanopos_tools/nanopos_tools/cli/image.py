@@ -47,6 +47,9 @@ def add_parser(subparsers: Any) -> None:
     parser.add_argument("--step-height", type=float, default=20e-9, help="pillar / step height, m")
     parser.add_argument("--seed", type=int, default=1, help="noise and sample seed")
     parser.add_argument("--no-bags", action="store_true", help="compare: do not record the runs")
+    parser.add_argument("--experiment", metavar="NAME|FILE",
+                        help="compare: options from a shipped imaging experiment (share/nanopos_bringup/imaging) "
+                             "or a YAML file; options given on the command line win")
     parser.add_argument("--json", action="store_true", help="one JSON document on stdout")
     parser.set_defaults(func=run)
 
@@ -130,11 +133,43 @@ def _compare(args: argparse.Namespace) -> dict[str, Any]:
 
     if not args.out:
         raise CliError("image compare needs OUT, the output directory")
+    if args.experiment:
+        _apply_experiment(args)
     schemes = schemes_from([s for s in args.schemes.split(",") if s]) if args.schemes else list(SCHEMES)
     rates = [float(r) for r in args.line_rates.split(",") if r] if args.line_rates else list(LINE_RATES_HZ)
     surface = make_surface(args.sample, args.pitch, args.step_height, args.seed)
     return run_comparison(args.out, surface, _config(args), schemes, rates, args.position,
                           write_bags=not args.no_bags)
+
+
+_EXPERIMENT_KEYS = {"description", "schemes", "line_rates", "sample", "pitch", "step_height", "seed", "y_mode",
+                    "coupling", "lines", "pixels", "settle_lines", "position"}
+
+
+def _apply_experiment(args: argparse.Namespace) -> None:
+    """Fill the options the command line left at their defaults from an imaging experiment file."""
+    import yaml
+
+    from nanopos_tools.shipped import resolve_shipped
+
+    path = resolve_shipped("imaging", args.experiment)
+    if path is None:
+        raise CliError(f"no imaging experiment {args.experiment!r} (shipped: grating_comparison)")
+    data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    unknown = set(data) - _EXPERIMENT_KEYS
+    if unknown:
+        raise CliError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}; "
+                       f"known: {', '.join(sorted(_EXPERIMENT_KEYS))}")
+    from nanopos_tools.cli.main import build_parser
+
+    defaults = vars(build_parser().parse_args(["image", "compare"]))
+    for key, value in data.items():
+        if key == "description":
+            continue
+        if isinstance(value, list):
+            value = ",".join(str(v) for v in value)
+        if getattr(args, key) == defaults.get(key):
+            setattr(args, key, value)
 
 
 def run(args: argparse.Namespace) -> int:
