@@ -34,8 +34,7 @@ def _statistics(stage):
 
 def test_normal_frames_run_on_the_compiled_fast_path():
     with composed(next_domain_id(), DI) as loop:
-        if loop.loop.compiled_unsupported_reason() is not None:
-            pytest.skip(f"no compiled loop here: {loop.loop.compiled_unsupported_reason()}")
+        assert loop.loop.compiled_unsupported_reason() is None  # DI on a bare stage: everything has a compiled form
         run_frames(loop, 3)
         assert loop.loop.last_frame_compiled  # the stage's guard stays out of the way without a fault
 
