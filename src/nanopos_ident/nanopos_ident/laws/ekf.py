@@ -16,7 +16,7 @@ SI units: x₁ in m, x₂ in m/s, R in m²·s (R = R_d T_s, §5.4.3), Q in (unit
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numba
@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds, all_finite, project_step
-from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RecursiveEstimator
+from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RecursiveEstimator, WithTheta0
 
 HOLDS = ("linear", "zoh")
 N_AUG = 5  # χ = [x1, x2, b0, a1, a0]
@@ -63,7 +63,7 @@ def check_augmented_params(p: Any) -> None:
 
 
 @dataclass(frozen=True)
-class EKFParams:
+class EKFParams(WithTheta0):
     """Tuning of the continuous EKF (D.3.1), SI units, χ order [x₁, x₂, b₀, a₁, a₀]."""
 
     process_noise: tuple[float, ...]  # diag Q, spectral densities (D.7)
@@ -107,9 +107,6 @@ class EKFParams:
             hold=hold,
         ).validated()
 
-    def with_theta0(self, theta0: ArrayLike) -> EKFParams:
-        b0, a1, a0 = (float(v) for v in np.asarray(theta0, dtype=float).reshape(3))
-        return replace(self, theta0=(b0, a1, a0))
 
 
 # -- compiled kernels (shared with hybrid_ekf) ----------------------------------------------------------

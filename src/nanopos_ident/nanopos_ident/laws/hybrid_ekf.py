@@ -15,7 +15,7 @@ u_{k−1} and u_k (default, ũ being a smooth filtered signal).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -31,11 +31,11 @@ from nanopos_ident.laws.ekf import (
     thesis_order_to_ours,
 )
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds
-from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace
+from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, WithTheta0
 
 
 @dataclass(frozen=True)
-class HybridEKFParams:
+class HybridEKFParams(WithTheta0):
     """Tuning of the hybrid (continuous–discrete) EKF (D.3.2), SI units."""
 
     process_noise: tuple[float, ...]  # diag Q, spectral densities (D.7)
@@ -82,9 +82,6 @@ class HybridEKFParams:
             hold=hold,
         ).validated()
 
-    def with_theta0(self, theta0: ArrayLike) -> HybridEKFParams:
-        b0, a1, a0 = (float(v) for v in np.asarray(theta0, dtype=float).reshape(3))
-        return replace(self, theta0=(b0, a1, a0))
 
 
 # -- compiled kernel --------------------------------------------------------------------------------

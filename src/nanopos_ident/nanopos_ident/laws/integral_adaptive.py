@@ -20,7 +20,7 @@ which give the current cost J = ½(θᵀRθ + 2θᵀQ + S) (D.5) and a nominal c
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -31,6 +31,7 @@ from nanopos_ident.laws.regressor import (
     MICROMETRE,
     EstimateTrace,
     RecursiveEstimator,
+    WithTheta0,
     gain_matrix_to_si,
     theta_to_si,
 )
@@ -40,7 +41,7 @@ _N_STATE = 17  # θ(3), R(9), Q(3), S, W
 
 
 @dataclass(frozen=True)
-class IntegralAdaptiveParams:
+class IntegralAdaptiveParams(WithTheta0):
     """Tuning of the integral adaptive law (D.5)–(D.6), SI units."""
 
     adaptive_gain: tuple[float, float, float]  # diag Γ, (D.5); units (θ_i)² / (J-unit · s)
@@ -93,9 +94,6 @@ class IntegralAdaptiveParams:
             hold=hold,
         ).validated()
 
-    def with_theta0(self, theta0: ArrayLike) -> IntegralAdaptiveParams:
-        b0, a1, a0 = (float(v) for v in np.asarray(theta0, dtype=float).reshape(3))
-        return replace(self, theta0=(b0, a1, a0))
 
 
 # -- compiled kernel -------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ D = diag(P(0))^{-1/2}, so R₀ is a dimensionless ratio independent of units (P(
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -31,6 +31,7 @@ from nanopos_ident.laws.regressor import (
     MICROMETRE,
     EstimateTrace,
     RecursiveEstimator,
+    WithTheta0,
     gain_matrix_to_si,
     theta_to_si,
 )
@@ -40,7 +41,7 @@ _N_STATE = 12  # θ(3), P(9)
 
 
 @dataclass(frozen=True)
-class LeastSquaresParams:
+class LeastSquaresParams(WithTheta0):
     """Tuning of the modified least-squares law (D.1)–(D.4), SI units."""
 
     forgetting_factor: float  # κ_f, 1/s (D.3)
@@ -94,9 +95,6 @@ class LeastSquaresParams:
             hold=hold,
         ).validated()
 
-    def with_theta0(self, theta0: ArrayLike) -> LeastSquaresParams:
-        b0, a1, a0 = (float(v) for v in np.asarray(theta0, dtype=float).reshape(3))
-        return replace(self, theta0=(b0, a1, a0))
 
 
 # -- compiled kernel -------------------------------------------------------------------------------

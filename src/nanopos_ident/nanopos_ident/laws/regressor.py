@@ -15,10 +15,11 @@ zero-order hold (exact); the y channels see a sampled measurement and use a firs
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import control
 import numpy as np
@@ -214,6 +215,15 @@ class EstimateTrace:
         with np.errstate(invalid="ignore", divide="ignore"):
             w0 = np.sqrt(np.where(a0 > 0, a0, np.nan))
             return {"f0_hz": w0 / (2 * np.pi), "damping": a1 / (2 * w0), "dc_gain": b0 / a0}
+
+
+class WithTheta0:
+    """Mixin of the estimators' frozen params dataclasses: the same tuning from another θ₀."""
+
+    def with_theta0(self, theta0: ArrayLike) -> Self:
+        """A copy with θ₀ = (b₀, a₁, a₀) (SI), every other field kept."""
+        b0, a1, a0 = (float(v) for v in np.asarray(theta0, dtype=float).reshape(3))
+        return dataclasses.replace(self, theta0=(b0, a1, a0))  # type: ignore[type-var]
 
 
 class RecursiveEstimator(ABC):

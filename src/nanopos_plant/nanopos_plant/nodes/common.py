@@ -246,36 +246,25 @@ class NanoposNode(Node):
 
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, and shut down cleanly."""
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    try:
-        node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+
+    def spin(node: Any, executor: Any) -> int:
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:  # a bad parameter file or value at start-up: one line, exit 1
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+        return 0
+
+    return run_node_loop(factory, spin, args)
 
 
-def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, SingleThreadedExecutor], int],
-                  args: list[str] | None = None) -> int:
+def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, Any], int],
+                  args: list[str] | None = None, executor_factory: Callable[[], Any] = SingleThreadedExecutor) -> int:
     """Like `run_node`, but `body(node, executor)` drives the node (e.g. a lockstep loop built on
-    `executor.spin_once(timeout_sec=…)`) and returns the exit code; clean exit on SIGINT/SIGTERM."""
+    `executor.spin_once(timeout_sec=…)`) and returns the exit code; clean exit on SIGINT/SIGTERM.
+    `executor_factory` picks the executor (the recorder uses rclpy's EventsExecutor)."""
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = executor_factory()
         executor.add_node(node)
         code = body(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):

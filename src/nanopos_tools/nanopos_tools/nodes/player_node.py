@@ -30,18 +30,16 @@ Parameters:
 """
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMessage
 
-from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec
+from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, run_node_loop
 from nanopos_tools.bags import BagError, bag_info, iter_raw
 
 _SPECS = [
@@ -203,24 +201,11 @@ def _play_once(node: PlayerNode, executor: Any) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    node: PlayerNode | None = None
-    try:
-        node = PlayerNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+    def body(node: PlayerNode, executor: Any) -> int:
         play(node, executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+        return 0
+
+    return run_node_loop(PlayerNode, body, args)
 
 
 if __name__ == "__main__":

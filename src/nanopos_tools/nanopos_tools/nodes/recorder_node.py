@@ -37,12 +37,12 @@ from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec
+from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
 from nanopos_tools.bags import BagWriter
 
 _SPECS = [
@@ -203,25 +203,12 @@ def make_executor() -> Any:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args if args is not None else sys.argv)
-    node: RecorderNode | None = None
-    try:
-        node = RecorderNode()
-        executor = make_executor()
-        executor.add_node(node)
+    def body(node: RecorderNode, executor: Any) -> int:
         while rclpy.ok() and not node.done:
             executor.spin_once(timeout_sec=0.1)  # a spin_once loop: shutdown from a signal behaves
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+        return 0
+
+    return run_node_loop(RecorderNode, body, args, executor_factory=make_executor)
 
 
 if __name__ == "__main__":
