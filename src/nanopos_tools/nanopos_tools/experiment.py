@@ -202,12 +202,9 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
 
 def load_experiment(path: str | Path, quick: bool = False) -> Experiment:
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as error:
-        raise ExperimentError(f"cannot read experiment {path}: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise ExperimentError(f"{path}: not valid YAML: {error}") from None
+    from nanopos_tools.shipped import load_yaml
+
+    data = load_yaml(path, ExperimentError, "experiment")
     try:
         return parse_experiment(data, path, quick)
     except ExperimentError as error:

@@ -29,3 +29,15 @@ def resolve_shipped(folder: str, name_or_path: str) -> Path | None:
     if path.is_file():
         return path
     return shipped_files(folder).get(name_or_path)
+
+
+def load_yaml(path: Path, error_type: type[Exception], what: str) -> object:
+    """The parsed YAML of `path`; an unreadable or malformed file raises `error_type` in one line."""
+    import yaml
+
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as error:
+        raise error_type(f"cannot read {what} {path}: {error.strerror}") from None
+    except yaml.YAMLError as error:
+        raise error_type(f"{path}: not valid YAML: {error}") from None

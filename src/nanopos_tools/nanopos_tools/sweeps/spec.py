@@ -57,7 +57,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 SCHEMA_VERSION = 1
 ANALYSES = ("frequency", "time", "both")
@@ -498,12 +497,9 @@ def parse_sweep(data: Any, path: Path | None = None) -> SweepSpec:
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and parse a sweep file."""
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except OSError as error:
-        raise SweepError(f"cannot read sweep file {p}: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise SweepError(f"{p}: not valid YAML: {error}") from None
+    from nanopos_tools.shipped import load_yaml
+
+    data = load_yaml(p, SweepError, "sweep file")
     try:
         return parse_sweep(data, p.resolve())
     except SweepError as error:
