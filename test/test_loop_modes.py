@@ -85,6 +85,9 @@ def test_composed_and_distributed_loops_give_the_same_samples(ros_session):
     assert np.max(np.abs(composed["true_displacement"])) > 0.2e-6
 
 
+# Seen once in four full-suite runs on a loaded 2-core machine: the stage logged nothing after the kill
+# (a Fast DDS stall, also met with bare rclpy); it passes alone every time. One rerun, same assertions.
+@pytest.mark.flaky(reruns=1, reruns_delay=2)
 def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_session):
     common = ("-p", "actuation_timeout_s:=0.5", "-p", "safe_ramp_rate_v_per_s:=1e6")
     stage = ros_session.start_node("nanopos_plant", "stage", *common)
