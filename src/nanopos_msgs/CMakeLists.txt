@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ParameterEstimates.msg"
   "msg/HysteresisState.msg"
   "msg/LoopStatistics.msg"
+  "msg/LoopDisplay.msg"
   "msg/StageEvent.msg"
   "srv/RequestStageEvent.srv"
   DEPENDENCIES std_msgs

@@ -13,6 +13,10 @@ the kernel's compiled fast path runs; while a fault, a `saturate` limit or the s
 the stage's GuardedStage is stepped instead (per sample, Python path) — see
 `GuardedStage.loop_stage`. After a frame the stage checks it (non-finite samples of an unguarded
 frame, stuck sensor); when the stage leaves its safe state the laws restart from rest (reset).
+
+`ComposedLoop.display_tap(node, rate)` offers /<axis>/display (LoopDisplay) and
+/<axis>/display/loop_statistics on `node` (the loop node), fed by a `nanopos_bringup.display.DisplayTap`
+only while they have subscribers: the live view's low-rate copy of the loop.
 """
 from __future__ import annotations
 
@@ -25,16 +29,30 @@ from typing import Any, cast
 import numpy as np
 from rclpy.duration import Duration
 from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
+from rclpy.node import Node
 
+from nanopos_bringup.display import ACTUATION_FIELDS, DISPLAY_FIELDS, DisplayBatch, DisplayTap
+from nanopos_msgs.msg import LoopDisplay, LoopStatistics
 from nanopos_plant.loop import ClosedLoop, LoopFrame
 from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, StageSample
 from nanopos_plant.models.stage import SimulatedStage
-from nanopos_plant.nodes import frames
+from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import STATUS_ERROR, NanoposNode
 from nanopos_plant.nodes.stage_node import StageNode
 from nanopos_plant.nodes.trajectory_node import TrajectoryNode
 
 PACKAGES = ("nanopos_plant", "nanopos_control", "nanopos_ident", "nanopos_tools", "nanopos_bringup")
+
+
+def display_message(batch: DisplayBatch) -> LoopDisplay:
+    """A DisplayBatch as a LoopDisplay message (stamp: the first displayed sample, sim time)."""
+    msg = LoopDisplay()
+    msg.header.stamp = frames.stamp(int(batch.sample[0]), batch.sample_rate_hz)
+    msg.sample_rate_hz = float(batch.sample_rate_hz)
+    msg.sample = batch.sample.tolist()
+    for name, values in batch.columns.items():
+        setattr(msg, name, frames.to_msg_array(values))
+    return msg
 
 
 @dataclass(frozen=True)
@@ -207,6 +225,22 @@ class ComposedLoop:
         for controller in self.controllers:
             controller.on_frame(k0, frame.n)  # per-frame state of the scheme nodes (estimates, ...)
         self.stage.publish_clock(k0 + frame.n)
+
+    def display_tap(self, node: Node, display_rate_hz: float) -> DisplayTap:
+        """/<axis>/display and /<axis>/display/loop_statistics on `node`, fed by the returned tap
+        (call its `step` after every frame); without a controller there is no u to show."""
+        axis = self.stage.axis
+        display_pub = node.create_publisher(LoopDisplay, topics.axis_topic(axis, topics.DISPLAY), topics.display_qos())
+        statistics_pub = node.create_publisher(LoopStatistics, topics.axis_topic(axis, topics.DISPLAY_STATISTICS),
+                                               topics.display_qos())
+        fields = {name: attribute for name, attribute in DISPLAY_FIELDS.items()
+                  if self._actuation_node is not None or name not in ACTUATION_FIELDS}
+        return DisplayTap(
+            display_rate_hz,
+            watchers=lambda: (display_pub.get_subscription_count(), statistics_pub.get_subscription_count()),
+            publish=lambda batch: display_pub.publish(display_message(batch)),
+            publish_statistics=lambda: statistics_pub.publish(self.stage.statistics_message()),
+            fields=fields)
 
     def wait_for_delivery(self, timeout_s: float = 2.0) -> None:
         """Let reliable subscribers acknowledge the last frames before the process exits."""

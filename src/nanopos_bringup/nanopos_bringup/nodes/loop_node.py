@@ -19,8 +19,17 @@ Parameters of the loop node:
   duration_s        s         simulated time to run; 0 = until stopped; when reached, exit 0
   real_time_factor  -         0 = as fast as possible; 1 = simulated time keeps pace with the wall
   mode              composed | distributed (read-only)
+  display_rate_hz   Hz        composed mode: samples per second of wall time on /<axis>/display
+                              (default 200; the samples k ≡ 0 mod round(fs / display_rate_hz))
 Topics: those of the composed nodes (/<axis>/measurement, /<axis>/reference, /<axis>/actuation,
-/<axis>/loop_statistics, /<axis>/stage_events, /clock) and /diagnostics.
+/<axis>/loop_statistics, /<axis>/stage_events, /clock) and /diagnostics. In composed mode also,
+for live viewers (the Foxglove bridge), published only while they have a subscriber (looked up
+every 0.5 s of wall time; an unwatched loop pays one comparison per frame):
+  /<axis>/display                   nanopos_msgs/LoopDisplay: the displayed samples of r, y, w, u,
+                                    u_ff, u_a, v_f, q, about 20 messages/s; at most display_rate_hz
+                                    samples per wall second (whole frames left out beyond that)
+  /<axis>/display/loop_statistics   LoopStatistics at about 10 Hz wall
+(see nanopos_bringup.display).
 """
 from __future__ import annotations
 
@@ -36,6 +45,7 @@ from ament_index_python.packages import get_package_prefix
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from nanopos_bringup.composition import ComposedLoop, drain, find_node
+from nanopos_bringup.display import DisplayTap
 from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec
 
 MODES = ("composed", "distributed")
@@ -47,6 +57,8 @@ LOOP_SPECS = [
     ParameterSpec("real_time_factor", 0.0, "pace of simulated time against the wall (0 = as fast as possible)",
                   "-", 0.0, 1e3),
     ParameterSpec("mode", "composed", "where the nodes run", read_only=True, choices=MODES),
+    ParameterSpec("display_rate_hz", 200.0, "samples per second of wall time on /<axis>/display (composed mode)",
+                  "Hz", 1.0, 1.0e5),
 ]
 
 
@@ -56,6 +68,7 @@ class LoopNode(NanoposNode):
     def __init__(self) -> None:
         super().__init__("loop", LOOP_SPECS)
         self.values = self.parameter_values()
+        self.display: DisplayTap | None = None  # composed mode, set by run_composed
 
     def validate_parameters(self, values: Any) -> None:
         if not values["nodes"]:
@@ -63,6 +76,8 @@ class LoopNode(NanoposNode):
 
     def apply_parameters(self, values: Any) -> None:
         self.values = dict(values)
+        if self.display is not None:
+            self.display.display_rate_hz = float(values["display_rate_hz"])
 
 
 def _ros_args(argv: list[str]) -> list[str]:
@@ -79,6 +94,7 @@ def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
             executor.add_node(node)
         stage = composed.stage
         fs, n = stage.sample_rate_hz, stage.frame_size
+        display = loop_node.display = composed.display_tap(loop_node, float(loop_node.values["display_rate_hz"]))
         loop_node.set_status(STATUS_OK, f"composed loop of {', '.join(loop_node.values['nodes'])}")
         loop_node.get_logger().info(f"composed loop running: {', '.join(n.get_name() for n in composed.nodes)}, "
                                     f"fs {fs:g} Hz, frame_size {n}")
@@ -91,6 +107,7 @@ def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
             end = round(duration * fs) if duration > 0 else None
             k = composed.k
             if end is not None and k >= end:
+                display.flush()
                 composed.wait_for_delivery()
                 loop_node.get_logger().info(f"duration {duration:g} s reached at sample {k}")
                 return 0
@@ -108,11 +125,14 @@ def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
             stage.statistics.frame_done(frame.n, compute, overrun)
             stage.publish_statistics()
             now = time.perf_counter()
+            display.step(frame, fs, now)  # idle (nobody watching /<axis>/display): one comparison
             if now - last_drain > DRAIN_PERIOD_S:  # answer services without a wait, a few times per 10 ms
                 drain(executor)
+                loop_node.apply_pending()  # the loop node's own parameters (duration, pace, display)
                 last_drain = now
         return 0
     finally:
+        loop_node.display = None
         for node in composed.nodes:
             executor.remove_node(node)
         composed.destroy()

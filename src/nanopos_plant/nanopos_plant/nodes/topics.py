@@ -4,7 +4,9 @@ Names live in the axis namespace (ARCHITECTURE.md "Time, sampling and loop closu
 `/<axis>/reference`, `/<axis>/measurement`, `/<axis>/actuation`, `/<axis>/loop_statistics`,
 `/<axis>/stage_events`, the stage's service `/<axis>/request_stage_event`, and the one-sample
 lockstep exchange of the distributed mode `/<axis>/lockstep/measurement` (y_k, stage → controllers)
-and `/<axis>/lockstep/actuation` (u_k, controllers → stage). `/clock` is global.
+and `/<axis>/lockstep/actuation` (u_k, controllers → stage). `/clock` is global. A composed loop
+also offers `/<axis>/display` (decimated samples for live viewers) and
+`/<axis>/display/loop_statistics`, published only while subscribed (nanopos_bringup.display).
 
 QoS:
 - frames (reference, measurement, actuation): reliable, keep-last 100 — a subscriber may fall
@@ -16,6 +18,7 @@ QoS:
 - loop statistics: reliable, keep-last 10. Stage events: reliable, transient-local, keep-last 50,
   so a recorder started later still sees the events that shaped the run.
 - /clock: reliable, keep-last 1 (compatible with rclpy's best-effort TimeSource subscription).
+- display: reliable, keep-last 10 (about 20 messages/s; best-effort viewers match too).
 """
 from __future__ import annotations
 
@@ -29,6 +32,8 @@ STAGE_EVENTS = "stage_events"
 REQUEST_STAGE_EVENT = "request_stage_event"
 LOCKSTEP_MEASUREMENT = "lockstep/measurement"
 LOCKSTEP_ACTUATION = "lockstep/actuation"
+DISPLAY = "display"
+DISPLAY_STATISTICS = "display/loop_statistics"
 CLOCK = "/clock"
 
 # One second of 1 kHz frames: a subscriber (the recorder) may stall that long on a loaded machine
@@ -77,3 +82,9 @@ def events_qos() -> QoSProfile:
 def clock_qos() -> QoSProfile:
     """/clock."""
     return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def display_qos() -> QoSProfile:
+    """The composed loop's display topics (a few tens of messages per second, only while subscribed)."""
+    return QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
