@@ -1,17 +1,25 @@
 """Foxglove bridge (issue 14): decimation and parameter conversion, and a real loop seen and
-tuned through the Foxglove WebSocket protocol by a small client (no browser)."""
+tuned through the Foxglove WebSocket protocol by a small client (no browser): a composed loop
+through its /x/display topic (the bridge holds no frame subscription), frames from another
+process (a distributed loop's topics, no display topic) joined by the bridge."""
 from __future__ import annotations
 
+import json
 import re
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterType
 
 from nanopos_tools.foxglove.parameters import from_foxglove_value, split_name, to_foxglove_value
-from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget, selected_offsets, stride
+from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget, display_records, selected_offsets, stride
+
+PUBLISHER = str(Path(__file__).parent / "frame_publisher.py")
 
 # -- kernels ------------------------------------------------------------------------------------
 
@@ -73,6 +81,26 @@ def test_joiner_drops_whole_frames_beyond_the_wall_clock_budget_and_flushes_inco
     assert [r["k"] for r in flushed] == list(range(10)) and "r" not in flushed[0] and "y" in flushed[0]
 
 
+def test_display_records_match_the_joined_ones_and_leave_out_signals_the_loop_has_not() -> None:
+    frames = _frames(100, 50, 10e3)
+    joined = LoopJoiner(display_rate_hz=1000.0)
+    for key in ("actuation", "measurement", "reference"):
+        expected = joined.add(key, 100, 10e3, frames[key], now=0.0)
+    index = np.arange(0, 50, 10)  # what the loop's display tap selects: k = 100, 110, ..., 140
+    arrays = {name: values[index] for part in frames.values() for name, values in part.items()}
+    assert display_records([100 + int(i) for i in index], 10e3, arrays) == expected
+    open_loop = dict(arrays, control_voltage=np.zeros(0), feedforward_voltage=np.zeros(0))  # no controller
+    records = display_records([100, 110, 120, 130, 140], 10e3, open_loop)
+    assert "u" not in records[0] and records[0]["y"] == pytest.approx(0.5e-6 * 100)
+
+
+def test_recorder_with_all_topics_leaves_out_the_display_topics() -> None:
+    from nanopos_tools.nodes.recorder_node import is_display
+
+    assert is_display("/x/display") and is_display("/y/display/loop_statistics")
+    assert not is_display("/x/loop_statistics") and not is_display("/x/measurement") and not is_display("/x/displays")
+
+
 def test_parameter_names_and_types_follow_the_ros_declaration() -> None:
     nodes = ["/stage", "/x/stage", "/di_controller"]
     assert split_name("/x/stage/preset", nodes) == ("/x/stage", "preset")
@@ -94,8 +122,24 @@ def test_parameter_names_and_types_follow_the_ros_declaration() -> None:
 # -- a real loop through the WebSocket protocol ------------------------------------------------------
 
 
+def _subscribers(session: object, *topics: str) -> dict[str, list[str]]:
+    """Node names holding a subscription on each topic, from the ROS graph (a separate process):
+    asked once the bridge's subscription on the first topic is seen, plus 1 s (its other
+    endpoints are announced with it), so that an absent subscription means one not there."""
+    code = ("import json, sys, time, rclpy\n"
+            "rclpy.init(); node = rclpy.create_node('graph_probe'); end = time.monotonic() + 20\n"
+            "def names(t): return sorted(i.node_name for i in node.get_subscriptions_info_by_topic(t))\n"
+            "while 'foxglove_bridge_data' not in names(sys.argv[1]) and time.monotonic() < end: time.sleep(0.2)\n"
+            "time.sleep(1.0)\n"
+            "print(json.dumps({t: names(t) for t in sys.argv[1:]}))\n")
+    result = subprocess.run([sys.executable, "-c", code, *topics], env=session.env,  # type: ignore[attr-defined]
+                            capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="module")
-def live() -> Iterator[tuple[object, object]]:
+def live() -> Iterator[tuple[object, object, object]]:
     """A composed DI loop paced at real time and the bridge on a free port of 127.0.0.1."""
     from nanopos_tools.foxglove.client import FoxgloveClient
     from nanopos_tools.testing import RosTestSession
@@ -110,7 +154,7 @@ def live() -> Iterator[tuple[object, object]]:
         assert port is not None, bridge.output()
         assert loop.wait_for_output("composed loop running", 60), loop.output()
         with FoxgloveClient(f"ws://127.0.0.1:{port.group(1)}", timeout_s=20.0) as client:
-            yield client, bridge
+            yield client, bridge, session
     finally:
         session.close()
 
@@ -122,8 +166,8 @@ def _parameter_list(client: object, tag: str) -> dict[str, object]:
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_subscribed_channel_delivers_decimated_joined_samples(live) -> None:
-    client, bridge = live
+def test_subscribed_channel_delivers_the_composed_loops_display_without_frame_subscriptions(live) -> None:
+    client, bridge, session = live
     assert client.subprotocol == "foxglove.sdk.v1"  # foxglove.websocket.v1 under the SDK's name
     assert "parameters" in client.server_info["capabilities"]
     client.wait_for(lambda: client.channel_by_topic("/x/loop") is not None, 30, "advertise /x/loop")
@@ -133,6 +177,11 @@ def test_subscribed_channel_delivers_decimated_joined_samples(live) -> None:
                     30, "advertise /x/loop_statistics and /x/stage_events")
     subscription = client.subscribe(channel["id"])
     client.wait_for(lambda: len(client.messages) >= 20, 60, "20 samples on /x/loop")
+    assert bridge.wait_for_output("/x/loop: subscribed to /x/display", 10), bridge.output()
+    graph = _subscribers(session, "/x/display", "/x/measurement", "/x/reference", "/x/actuation")
+    assert "foxglove_bridge_data" in graph["/x/display"], graph
+    for frame_topic in ("/x/measurement", "/x/reference", "/x/actuation"):
+        assert "foxglove_bridge_data" not in graph[frame_topic], graph  # no frame reaches the bridge
     client.unsubscribe(subscription)
     messages = [m for m in client.messages if m.topic == "/x/loop"]
     records = [m.json() for m in messages]
@@ -144,12 +193,55 @@ def test_subscribed_channel_delivers_decimated_joined_samples(live) -> None:
         assert {"r", "y", "error", "u"} <= record.keys()
         assert record["error"] == pytest.approx(record["r"] - record["y"], abs=1e-15)  # e = r - y, one rounding
     assert bridge.wait_for_output("/x/loop: no Foxglove subscriber", 10), bridge.output()
+    # the display copy of the statistics feeds /x/loop_statistics; it is no channel of its own
+    assert "/x/display/loop_statistics" not in {c["topic"] for c in client.channels.values()}
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_statistics_channel_takes_the_loops_10_hz_display_copy(live) -> None:
+    client, bridge, _session = live
+    client.wait_for(lambda: client.channel_by_topic("/x/loop_statistics") is not None, 30, "advertise")
+    channel = client.channel_by_topic("/x/loop_statistics")
+    def received() -> list[dict]:
+        return [m.json() for m in client.messages if m.topic == "/x/loop_statistics"]
+    subscription = client.subscribe(channel["id"])
+    assert bridge.wait_for_output("/x/loop_statistics: subscribed to /x/display/loop_statistics", 10), bridge.output()
+    client.wait_for(lambda: len(received()) >= 5, 30, "5 statistics messages")
+    client.unsubscribe(subscription)
+    records = received()
+    assert records[-1]["mode"] == "composed" and records[-1]["samples"] > records[0]["samples"]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_frames_of_a_loop_without_display_topic_are_joined_by_the_bridge(ros_session) -> None:
+    from nanopos_tools.foxglove.client import FoxgloveClient
+
+    publisher = ros_session.start([sys.executable, PUBLISHER, "--frames", "1500", "--rate-hz", "1000",
+                                   "--subscribers", "1", "--linger-s", "20"], name="frame_publisher")
+    bridge = ros_session.start_node("nanopos_tools", "foxglove_bridge", "-p", "port:=0",
+                                    "-p", "discovery_period_s:=0.5")
+    assert bridge.wait_for_output("listening on ws://", 40), bridge.output()
+    port = re.search(r"ws://127\.0\.0\.1:(\d+)", bridge.output())
+    assert port is not None, bridge.output()
+    with FoxgloveClient(f"ws://127.0.0.1:{port.group(1)}", timeout_s=20.0) as client:
+        client.wait_for(lambda: client.channel_by_topic("/x/loop") is not None, 30, "advertise /x/loop")
+        client.subscribe(client.channel_by_topic("/x/loop")["id"])
+        assert bridge.wait_for_output("/x/loop: subscribed to /x/reference, /x/measurement, /x/actuation", 20), \
+            bridge.output()
+        client.wait_for(lambda: len(client.messages) >= 50, 60, f"50 joined samples ({publisher.output()[-500:]})")
+        graph = _subscribers(ros_session, "/x/measurement", "/x/reference")  # the probe sees frame subscriptions
+        assert "foxglove_bridge_data" in graph["/x/measurement"] and "foxglove_bridge_data" in graph["/x/reference"]
+    records = [m.json() for m in client.messages if m.topic == "/x/loop"]
+    assert all(r["k"] % 500 == 0 for r in records)  # synthetic frames at 100 kHz, bridge's 200 samples/s
+    assert all({"r", "y", "u"} <= r.keys() for r in records)  # the three frame topics joined
 
 
 @pytest.mark.ros
 @pytest.mark.slow
 def test_parameters_listed_and_a_rejected_set_keeps_the_old_value_with_the_reason(live) -> None:
-    client, _bridge = live
+    client, _bridge, _session = live
     gain = "/di_controller/integral_gain"
     deadline = time.monotonic() + 30
     values = _parameter_list(client, "list-0")

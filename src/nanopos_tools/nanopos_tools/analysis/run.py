@@ -15,6 +15,7 @@ ACTUATION_TYPE = "nanopos_msgs/msg/ActuationFrame"
 ESTIMATES_TYPE = "nanopos_msgs/msg/ParameterEstimates"
 STATISTICS_TYPE = "nanopos_msgs/msg/LoopStatistics"
 EVENT_TYPE = "nanopos_msgs/msg/StageEvent"
+DISPLAY_TYPE = "nanopos_msgs/msg/LoopDisplay"  # a live-view copy of the frames: never analysed
 
 
 class AnalysisError(Exception):
@@ -97,7 +98,7 @@ def load_run(path: str | Path, axis: str | None = None, progress: Progress | Non
         by_type.setdefault(topic.type, []).append(topic.name)
     if MEASUREMENT_TYPE not in by_type:
         raise AnalysisError(f"{path}: no {MEASUREMENT_TYPE} under {namespace}: nothing to compare the reference with")
-    wanted = [name for names in by_type.values() for name in names]
+    wanted = [name for msgtype, names in by_type.items() if msgtype != DISPLAY_TYPE for name in names]
     data = read_topics(path, wanted, progress)
     ref = data.get(by_type[REFERENCE_TYPE][0])
     meas = data.get(by_type[MEASUREMENT_TYPE][0])

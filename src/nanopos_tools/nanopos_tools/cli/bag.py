@@ -22,7 +22,8 @@ def add_parser(subparsers: Any) -> None:
 
     p = verbs.add_parser("record", help="record topics to a new bag (stop with Ctrl-C)")
     p.add_argument("topics", nargs="*", metavar="TOPIC", help="topics to record")
-    p.add_argument("-a", "--all", action="store_true", help="record every topic")
+    p.add_argument("-a", "--all", action="store_true", help="record every topic (but a composed loop's live-view "
+                   "/<axis>/display topics: name them to record them)")
     p.add_argument("-o", "--output", default="", help="bag directory to create (default rosbag2_<date>-<time>)")
     p.add_argument("-x", "--exclude", nargs="*", default=[], metavar="TOPIC", help="topics not recorded with -a")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: Ctrl-C)")

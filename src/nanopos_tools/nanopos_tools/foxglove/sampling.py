@@ -15,11 +15,13 @@ in `nanopos_plant.decimation`, shared with the composed loop's display tap,
 `LoopJoiner` collects the selected samples of the reference, measurement and actuation frames
 of one axis (they arrive on three topics, in any order) and hands out one record per displayed
 sample {t, k, r, y, error, u, …} once every expected topic has delivered its part for a frame.
+`display_records` makes the same records from a composed loop's /<axis>/display message, whose
+samples the loop has already selected by the same rules (nanopos_bringup.display).
 """
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +30,8 @@ from numpy.typing import NDArray
 
 from nanopos_plant.decimation import RateBudget, selected_offsets, stride
 
-__all__ = ["LOOP_FIELDS", "LoopJoiner", "RateBudget", "selected_offsets", "stride"]
+__all__ = ["DISPLAY_FIELDS", "LOOP_FIELDS", "LoopJoiner", "RateBudget", "display_records", "loop_records",
+           "selected_offsets", "stride"]
 
 FloatArray = NDArray[np.float64]
 _UM = 1e6  # m → µm, for the display-only *_um fields (Foxglove plots do not rescale)
@@ -41,6 +44,42 @@ LOOP_FIELDS: dict[str, dict[str, str]] = {
                     "charge": "charge", "applied_voltage": "applied_voltage"},
     "actuation": {"u": "control_voltage", "u_ff": "feedforward_voltage"},
 }
+
+
+# A composed loop's /<axis>/display message (LoopDisplay) has the frame fields' names:
+# record field -> LoopDisplay field.
+DISPLAY_FIELDS: dict[str, str] = {record: name for part in LOOP_FIELDS.values() for record, name in part.items()}
+
+
+def loop_records(ks: Sequence[int], sample_rate_hz: float, columns: Mapping[str, FloatArray]) -> list[dict[str, float]]:
+    """One /x/loop record {t, k, r, y, error, …, r_um, …} per sample index in `ks`; `columns` holds
+    record field -> values (one per k). Non-finite values are left out (JSON has no NaN/inf)."""
+    columns = dict(columns)
+    if "r" in columns and "y" in columns:
+        columns["error"] = columns["r"] - columns["y"]  # e = r - y_m, the tracking error
+    for name in ("r", "y", "w", "error"):
+        if name in columns:
+            columns[f"{name}_um"] = columns[name] * _UM
+    fs = float(sample_rate_hz)
+    records = []
+    for j, k in enumerate(ks):
+        record: dict[str, float] = {"t": int(k) / fs, "k": int(k)}
+        for name, values in columns.items():
+            value = float(values[j])
+            if math.isfinite(value):
+                record[name] = value
+        records.append(record)
+    return records
+
+
+def display_records(sample: Sequence[int], sample_rate_hz: float,
+                    arrays: Mapping[str, Any]) -> list[dict[str, float]]:
+    """The records of one LoopDisplay message (`arrays`: LoopDisplay field -> values); a field
+    whose array is not one value per sample (empty: the loop has no such signal) is left out."""
+    n = len(sample)
+    columns = {record: np.asarray(arrays[name], dtype=np.float64) for record, name in DISPLAY_FIELDS.items()
+               if name in arrays and len(arrays[name]) == n}
+    return loop_records(sample, sample_rate_hz, columns)
 
 
 @dataclass
@@ -102,21 +141,7 @@ class LoopJoiner:
         columns: dict[str, FloatArray] = {}
         for part in partial.parts.values():
             columns.update(part)
-        if "r" in columns and "y" in columns:
-            columns["error"] = columns["r"] - columns["y"]  # e = r - y_m, the tracking error
-        for name in ("r", "y", "w", "error"):
-            if name in columns:
-                columns[f"{name}_um"] = columns[name] * _UM
-        fs = partial.sample_rate_hz
-        records = []
-        for j, k in enumerate(partial.ks):
-            record: dict[str, float] = {"t": k / fs, "k": k}
-            for name, values in columns.items():
-                value = float(values[j])
-                if math.isfinite(value):  # JSON has no NaN/inf: leave the field out
-                    record[name] = value
-            records.append(record)
-        return records
+        return loop_records(partial.ks, partial.sample_rate_hz, columns)
 
     def reset(self) -> None:
         """Forget partial frames (a new run started at a lower sample index)."""

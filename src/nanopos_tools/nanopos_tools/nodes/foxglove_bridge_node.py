@@ -8,18 +8,25 @@ Off by default: nothing in the suite starts it. It serves the Foxglove WebSocket
 Channels (JSON, schemas in nanopos_tools.foxglove.channels), found in the ROS graph every
 `discovery_period_s`:
   /<axis>/loop              one message per displayed sample {t, k, r, y, w, error, u, u_ff, …}
-                            (SI, plus r_um, y_um, w_um, error_um) joined from /<axis>/reference,
-                            /<axis>/measurement and /<axis>/actuation: the samples k ≡ 0 mod
+                            (SI, plus r_um, y_um, w_um, error_um): the samples k ≡ 0 mod
                             round(fs / display_rate_hz), and at most display_rate_hz of them per
-                            second of wall time (whole frames are skipped when the loop runs faster)
-  /<axis>/loop_statistics   LoopStatistics, at most statistics_rate_hz
+                            second of wall time (whole frames are skipped when the loop runs faster).
+                            From a composed loop's /<axis>/display (LoopDisplay, decimated by the
+                            loop after its own display_rate_hz, e.g. /loop/display_rate_hz) when
+                            that topic exists — the bridge then holds no frame subscription; else
+                            (a distributed loop) joined from /<axis>/reference, /<axis>/measurement
+                            and /<axis>/actuation after the bridge's display_rate_hz
+  /<axis>/loop_statistics   LoopStatistics, at most statistics_rate_hz; from the composed loop's
+                            /<axis>/display/loop_statistics (~10 Hz) when it exists
   <estimates topic>         every ParameterEstimates topic (e.g. /x/estimates), at most display_rate_hz
   /<axis>/stage_events      every StageEvent
 ROS subscriptions exist only while a Foxglove client is subscribed to the channel, so an idle
-bridge costs the loop nothing. They are best effort, keep-last `frame_depth` (a slow display
+bridge costs the loop nothing (and the composed loop publishes its display topics only while
+they have a subscriber). They are best effort, keep-last `frame_depth` (a slow display
 never holds the loop back), on a node of their own spun in a thread of its own; frames without a
 displayed sample are skipped undeserialized (k0 and N read from the CDR bytes). What a viewed
-loop pays is Fast DDS delivering every frame to the bridge (see bench/foxglove_overhead.py).
+distributed loop pays is Fast DDS delivering every frame to the bridge; a viewed composed loop
+pays ~20 display messages per second (see bench/foxglove_overhead.py).
 
 Parameters: every node with parameter services, as `/node/param` (Foxglove's parameter
 protocol: getParameters, setParameters, subscribeParameterUpdates). A set is forwarded to the
@@ -31,7 +38,8 @@ elsewhere (`nanopos param set`) reach subscribed clients through /parameter_even
 Parameters of the bridge:
   host (string, read-only)        interface to listen on (127.0.0.1; use an ssh tunnel for remote)
   port (int, read-only)           TCP port (8765; 0 = any free port, logged at start)
-  display_rate_hz (float, Hz)     displayed samples per second per signal
+  display_rate_hz (float, Hz)     displayed samples per second per signal (loops joined from
+                                  frames; a composed loop's display has the loop's own rate)
   statistics_rate_hz (float, Hz)  loop statistics messages per second
   discovery_period_s (float, s)   how often to look for new topics and nodes
   parameter_timeout_s (float, s)  longest wait for a node's parameter service
@@ -57,6 +65,7 @@ from rclpy.serialization import deserialize_message
 
 from nanopos_msgs.msg import (
     ActuationFrame,
+    LoopDisplay,
     LoopStatistics,
     ParameterEstimates,
     ReferenceFrame,
@@ -68,7 +77,14 @@ from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec, ru
 from nanopos_tools.foxglove import channels as fc
 from nanopos_tools.foxglove.cdr import peek_frame
 from nanopos_tools.foxglove.ros_parameters import RosParameterMirror
-from nanopos_tools.foxglove.sampling import LoopJoiner, RateBudget, selected_offsets, stride
+from nanopos_tools.foxglove.sampling import (
+    DISPLAY_FIELDS,
+    LoopJoiner,
+    RateBudget,
+    display_records,
+    selected_offsets,
+    stride,
+)
 
 SPECS = [
     ParameterSpec("host", "127.0.0.1", "interface the WebSocket server listens on", read_only=True),
@@ -86,6 +102,7 @@ FRAME_TYPES = {"reference": ReferenceFrame, "measurement": StageMeasurementFrame
 _FRAME_FIELDS = {"reference": ("position", "velocity"),
                  "measurement": ("displacement", "true_displacement", "force_voltage", "charge", "applied_voltage"),
                  "actuation": ("control_voltage", "feedforward_voltage")}
+_DISPLAY_ARRAYS = tuple(DISPLAY_FIELDS.values())
 _TYPE_NAMES = {"nanopos_msgs/msg/StageMeasurementFrame": "measurement",
                "nanopos_msgs/msg/LoopStatistics": "statistics",
                "nanopos_msgs/msg/ParameterEstimates": "estimates",
@@ -104,6 +121,10 @@ class View:
     channel: Channel
     subscribe: Callable[[], list[Any]]
     subscriptions: list[Any] = field(default_factory=list)
+    # the ROS topic the channel prefers now, given the graph (None: always the same ones); a change
+    # while subscribed (a composed loop's display topic appeared or went) makes it subscribe again
+    source: Callable[[], str | None] = lambda: None
+    subscribed_source: str | None = None
 
 
 class _Listener(ServerListener):
@@ -143,6 +164,7 @@ class FoxgloveBridgeNode(NanoposNode):
         self._joiners: dict[str, LoopJoiner] = {}  # by axis
         self._last_k0: dict[str, int] = {}
         self._peek: dict[str, bool | None] = {}  # per frame type: None until checked once
+        self._present: frozenset[str] = frozenset()  # topics in the graph at the last discovery
         self.frames_skipped = 0
         self._fox_context = foxglove.Context()
         self.parameters = RosParameterMirror(self, float(self.values["parameter_timeout_s"]),
@@ -212,7 +234,11 @@ class FoxgloveBridgeNode(NanoposNode):
     def _discover(self) -> None:
         self.apply_pending()
         self.parameters.update_graph()
-        for name, types in self.get_topic_names_and_types():
+        graph = self.get_topic_names_and_types()
+        self._present = frozenset(name for name, _types in graph)
+        for name, types in graph:
+            if name.endswith("/" + topics.DISPLAY_STATISTICS):
+                continue  # the composed loop's display copy of <axis>/loop_statistics: feeds that channel
             for type_name in types:
                 kind = _TYPE_NAMES.get(type_name)
                 if kind == "measurement" and name.endswith("/" + topics.MEASUREMENT) and "/lockstep/" not in name:
@@ -250,7 +276,13 @@ class FoxgloveBridgeNode(NanoposNode):
             watched = {cid for cid, clients in self._watchers.items() if clients}
         for view in self._views.values():
             wanted = view.channel.id() in watched
+            if wanted and view.subscriptions and view.source() != view.subscribed_source:
+                self.get_logger().info(f"{view.channel.topic()}: source changed, subscribing again")
+                for subscription in view.subscriptions:
+                    self._data_node.destroy_subscription(subscription)
+                view.subscriptions = []
             if wanted and not view.subscriptions:
+                view.subscribed_source = view.source()
                 view.subscriptions = view.subscribe()
                 self.get_logger().info(f"{view.channel.topic()}: subscribed to "
                                        f"{', '.join(s.topic_name for s in view.subscriptions)}")
@@ -265,8 +297,15 @@ class FoxgloveBridgeNode(NanoposNode):
         if topic in self._views:
             return
         channel = Channel(topic, schema=fc.LOOP_SCHEMA, context=self._fox_context)
+        display_topic = f"{prefix}/{topics.DISPLAY}"
+
+        def source() -> str | None:
+            return display_topic if display_topic in self._present else None
 
         def subscribe() -> list[Any]:
+            if source() is not None:  # a composed loop: its decimated display, no frames at all
+                return [self._data_node.create_subscription(LoopDisplay, display_topic,
+                                                            self._display_callback(prefix), _best_effort(10))]
             present = {name for name, _types in self.get_topic_names_and_types()}
             expected = [key for key in FRAME_TYPES if f"{prefix}/{key}" in present or key == "measurement"]
             self._joiners[prefix] = LoopJoiner(float(self.values["display_rate_hz"]), expected)
@@ -274,7 +313,24 @@ class FoxgloveBridgeNode(NanoposNode):
             return [self._data_node.create_subscription(FRAME_TYPES[key], f"{prefix}/{key}",
                                                         self._frame_callback(prefix, key), _best_effort(depth),
                                                         raw=True) for key in expected]
-        self._views[topic] = View(channel, subscribe)
+        self._views[topic] = View(channel, subscribe, source=source)
+
+    def _display_callback(self, prefix: str) -> Callable[[LoopDisplay], None]:
+        """LoopDisplay messages: the loop chose the samples; one record per sample."""
+        view_topic = f"{prefix}/loop"
+
+        def callback(msg: LoopDisplay) -> None:
+            if not len(msg.sample):
+                return
+            fs = float(msg.sample_rate_hz)
+            k0 = int(msg.sample[0])
+            if k0 < self._last_k0.get(prefix, -1):  # a new run: the display starts afresh
+                self.server.clear_session()
+            self._last_k0[prefix] = int(msg.sample[-1])
+            channel = self._views[view_topic].channel
+            for record in display_records(msg.sample, fs, {name: getattr(msg, name) for name in _DISPLAY_ARRAYS}):
+                channel.log(record, log_time=round(record["k"] * 1e9 / fs))
+        return callback
 
     def _frame_callback(self, prefix: str, key: str) -> Callable[[bytes], None]:
         """Raw frames: k0, fs and N are read from the CDR bytes; frames without a displayed
@@ -325,19 +381,26 @@ class FoxgloveBridgeNode(NanoposNode):
         if topic in self._views:
             return
         channel = Channel(topic, schema=schema, context=self._fox_context)
+        display_topic = None
+        if msg_type is LoopStatistics and topic.endswith("/" + topics.LOOP_STATISTICS):
+            display_topic = topic[: -len(topics.LOOP_STATISTICS)] + topics.DISPLAY_STATISTICS
+
+        def source() -> str | None:
+            return display_topic if display_topic is not None and display_topic in self._present else None
 
         def subscribe() -> list[Any]:
+            ros_topic = source() or topic  # a composed loop's ~10 Hz copy rather than one per frame
             budget = None
             if rate_parameter is not None:
                 rate = float(self.values[rate_parameter])
-                budget = RateBudget(rate, 1.0)
+                budget = RateBudget(rate, 2.0)  # a source at about the rate itself: jitter may not halve it
 
             def callback(msg: Any) -> None:
                 if budget is not None and not budget.take(1.0, time.monotonic()):
                     return
                 channel.log(to_record(msg), log_time=fc.stamp_nanoseconds(msg.header.stamp))
-            return [self._data_node.create_subscription(msg_type, topic, callback, qos)]
-        self._views[topic] = View(channel, subscribe)
+            return [self._data_node.create_subscription(msg_type, ros_topic, callback, qos)]
+        self._views[topic] = View(channel, subscribe, source=source)
 
     def destroy_node(self) -> None:
         self._stopping.set()

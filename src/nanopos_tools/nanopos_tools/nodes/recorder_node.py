@@ -12,14 +12,16 @@ footer and `metadata.yaml`. Against SIGKILL or power loss the open chunk is writ
 to the OS every `flush_interval_s`, so the MCAP data up to then survive; `nanopos bag info`
 reads such a bag and `nanopos bag reindex` makes it complete again.
 
-Topics: subscribes to `topics` (or every topic with `all_topics:=true`); publishes /diagnostics
-(messages written, bytes, topics).
+Topics: subscribes to `topics` (or every topic with `all_topics:=true`, except a composed loop's
+live-view copies /<axis>/display and /<axis>/display/loop_statistics: the loop publishes those only
+while subscribed, so recording them would make every run pay for them — name them in `topics` to
+record them); publishes /diagnostics (messages written, bytes, topics).
 
 Parameters:
   output (string, read-only): bag directory to create (must not exist); default
       `rosbag2_YYYY_MM_DD-HH_MM_SS` in the working directory
   topics (string[], read-only): topics to record
-  all_topics (bool, read-only): record every topic that appears
+  all_topics (bool, read-only): record every topic that appears (but the display topics)
   exclude (string[], read-only): topics never recorded (with all_topics)
   queue_depth (int): history depth of each subscription (keep last)
   discovery_period_s (float, s): how often to look for new publishers
@@ -42,8 +44,15 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+from nanopos_plant.nodes import topics as nanopos_topics
 from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
 from nanopos_tools.bags import BagWriter
+
+
+def is_display(topic: str) -> bool:
+    """A composed loop's live-view topic (/<axis>/display, /<axis>/display/loop_statistics)."""
+    return topic.endswith(("/" + nanopos_topics.DISPLAY, "/" + nanopos_topics.DISPLAY_STATISTICS))
+
 
 _SPECS = [
     ParameterSpec("output", "", "bag directory to create (empty: rosbag2_<date>-<time>)", read_only=True),
@@ -126,7 +135,7 @@ class RecorderNode(NanoposNode):
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self._skipped:
                 continue
-            if not (topic in self._wanted or (self._all and topic not in self._exclude)):
+            if not (topic in self._wanted or (self._all and topic not in self._exclude and not is_display(topic))):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
