@@ -227,7 +227,9 @@ def test_frames_of_a_loop_without_display_topic_are_joined_by_the_bridge(ros_ses
     assert port is not None, bridge.output()
     with FoxgloveClient(f"ws://127.0.0.1:{port.group(1)}", timeout_s=20.0) as client:
         client.wait_for(lambda: client.channel_by_topic("/x/loop") is not None, 30, "advertise /x/loop")
-        client.subscribe(client.channel_by_topic("/x/loop")["id"])
+        channel = client.channel_by_topic("/x/loop")
+        assert channel is not None
+        client.subscribe(channel["id"])
         assert bridge.wait_for_output("/x/loop: subscribed to /x/reference, /x/measurement, /x/actuation", 20), \
             bridge.output()
         client.wait_for(lambda: len(client.messages) >= 50, 60, f"50 joined samples ({publisher.output()[-500:]})")
