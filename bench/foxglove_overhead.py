@@ -7,9 +7,14 @@ One composed loop (`nanopos run nanopos_bringup loop`, DI on Table 3.1 at 100 kH
 WebSocket client run in a private ROS domain for the whole measurement, in alternating phases
 of `--phase-s` seconds:
 
-  idle:   no Foxglove client subscribed (the bridge holds no ROS subscriptions), and
+  idle:   no Foxglove client subscribed (the bridge holds no ROS subscriptions, so the loop's
+          display topics have no subscriber and the loop publishes nothing for them), and
   viewed: the client subscribed to /x/loop and /x/loop_statistics, receiving everything the
-          bridge sends.
+          bridge sends. The bridge then subscribes to the loop's /x/display (LoopDisplay: the
+          loop's `--display-rate-hz` samples per wall second, ~20 messages/s) and
+          /x/display/loop_statistics (~10 Hz), not to the full-rate frame topics; what is
+          measured is what that costs the loop (its selection and publication of the displayed
+          samples, one subscriber-count look-up per 0.5 s) plus the bridge's share of the CPUs.
 
 Throughput = increase of the loop's `samples` counter (/x/loop_statistics, read by this script
 on a thread of its own that takes every message at once) over the phase's wall time. Each
@@ -95,7 +100,8 @@ def main() -> int:
     spinner.start()
     try:
         loop = session.start_node("nanopos_bringup", "loop", "-p", "real_time_factor:=0.0",
-                                  "-p", f"frame_size:={args.frame_size}")
+                                  "-p", f"frame_size:={args.frame_size}",
+                                  "-p", f"display_rate_hz:={args.display_rate_hz}")
         bridge = session.start_node("nanopos_tools", "foxglove_bridge", "-p", "port:=0",
                                     "-p", f"display_rate_hz:={args.display_rate_hz}")
         if not bridge.wait_for_output("listening on ws://", 60) or not loop.wait_for_output("loop running", 90):
@@ -119,8 +125,8 @@ def main() -> int:
             wanted = [client.channel_by_topic(t)["id"] for t in ("/x/loop", "/x/loop_statistics")]  # type: ignore[index]
             samples_now()
             client.drain(2.0)  # past the loop's first frames (numba cache load)
-            print(f"loop: DI on table_3_1, fs 100 kHz, frame_size {args.frame_size}, as fast as possible; bridge "
-                  f"display_rate_hz {args.display_rate_hz:g}; phases of {args.phase_s:g} s")
+            print(f"loop: DI on table_3_1, fs 100 kHz, frame_size {args.frame_size}, as fast as possible; loop and "
+                  f"bridge display_rate_hz {args.display_rate_hz:g}; phases of {args.phase_s:g} s")
             print(f"load average at the start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
             print("phase   state    loop samples/s   Foxglove msgs   loop CPU us/sample   bridge CPU %")
             rates: list[float] = []
