@@ -10,6 +10,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from nanopos_msgs.msg import (  # noqa: E402
     ActuationFrame,
     HysteresisState,
+    LoopDisplay,
     LoopStatistics,
     ParameterEstimates,
     ReferenceFrame,
@@ -52,6 +53,11 @@ SAMPLES = [
                                  safe_state=True, samples_per_second=1.5e5, frame_compute_time_mean_s=6e-4,
                                  frame_compute_time_max_s=2e-3)),
     _frame_header(StageEvent(sample=500_000, event="payload_off", value=0.0, detail="24.75 g removed")),
+    _frame_header(LoopDisplay(sample_rate_hz=1.0e5, sample=[0, 500, 2**40], position=[1e-8, 2e-8, 3e-8],
+                              velocity=[1e-3, 0.0, -1e-3], displacement=[1e-8, 2e-8, 3e-8],
+                              true_displacement=[1.1e-8, 2.1e-8, 3.1e-8], control_voltage=[],
+                              feedforward_voltage=[], applied_voltage=[0.5, 1.0, 1.5], force_voltage=[1e-3, 2e-3, 3e-3],
+                              charge=[1e-9, 2e-9, 3e-9])),
     RequestStageEvent.Request(event="payload_on", value=1.0),
     RequestStageEvent.Response(accepted=False, message="unknown event 'x'", sample=42),
 ]
