@@ -10,14 +10,19 @@ The rate is taken from /x/loop_statistics (its `samples` counter against the arr
 the messages after the first ones, so discovery and start-up are left out), and, as a cross-check,
 from the stage's log: samples between its `lockstep running` and `duration ... reached` lines.
 
-The baseline: two bare rclpy processes (this script with --ping / --pong) exchanging the same
+The baselines: two bare rclpy processes (this script with --ping / --pong) exchanging the same
 messages (the same 1-sample StageMeasurementFrame one way and 1-sample ActuationFrame back, built
-by the same helpers), with the lockstep QoS of nanopos_plant.nodes.topics and the executor the
-nodes use (SingleThreadedExecutor, spin_once), as fast as they can: what the transport and rclpy
-allow one sample per round trip. Target: lockstep >= 70 % of the ping-pong rate.
+by the same helpers), with the lockstep QoS of nanopos_plant.nodes.topics, as fast as they can:
+what the transport and rclpy allow one sample per round trip. Three ways of waiting, each a
+ping-pong of its own:
+  executor  rclpy's SingleThreadedExecutor, spin_once per message (the usual rclpy program);
+  events    rclpy.experimental.EventsExecutor, spin_once per message;
+  lean      nanopos_plant.nodes.lockstep.LockstepWait: rcl's wait set on the one subscription, the
+            message taken and handed to the callback — what the nodes use per sample.
+Target: lockstep >= 70 % of the fastest of the three (the strictest comparison).
 
-Both are measured REPEATS times, interleaved (the machine is shared); the best of each is
-compared. Run after `source env.sh` (or the script re-executes itself under it); ~1-2 min.
+All are measured REPEATS times, interleaved (the machine is shared); the best of each is
+compared. Run after `source env.sh` (or the script re-executes itself under it); ~2-3 min.
 """
 from __future__ import annotations
 
@@ -37,8 +42,9 @@ for _pkg in sorted((ROOT / "src").iterdir()):
         sys.path.insert(0, str(_pkg))
 
 REPEATS = 2
-PING_SECONDS = 6.0  # wall time of one ping-pong measurement
-LOCKSTEP_DURATION_S = 0.04  # simulated seconds of one lockstep run (4000 samples at 100 kHz)
+PING_SECONDS = 5.0  # wall time of one ping-pong measurement
+WAITS = ("executor", "events", "lean")  # how a bare ping-pong process waits (see the docstring)
+LOCKSTEP_DURATION_S = 0.1  # simulated seconds of one lockstep run (10 000 samples at 100 kHz)
 TARGET = 0.70
 DISCOVERY_S = 4.0  # wait after the stage and trajectory are up, before the controller starts
 STALL_S = 3.0  # a round trip this long is a stall (the stage's watchdog default is 2 s)
@@ -52,10 +58,25 @@ def _ping_topics() -> tuple[str, str]:
     return "/bench_ping/measurement", "/bench_ping/actuation"
 
 
-def run_pong() -> int:
+def _waiter(node: Any, subscription: Any, wait: str) -> Any:
+    """spin(timeout_s) for a bare process: the executor kind `wait`, or the nodes' LockstepWait."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+
+    from nanopos_plant.nodes.lockstep import LockstepWait
+
+    if wait == "lean":
+        lean = LockstepWait(node, [subscription])
+        return lean.poll
+    executor = SingleThreadedExecutor() if wait == "executor" else EventsExecutor()
+    executor.add_node(node)
+    return lambda timeout_s: executor.spin_once(timeout_sec=timeout_s)
+
+
+def run_pong(wait: str) -> int:
     """Answer every 1-sample measurement with a 1-sample actuation frame (until SIGINT/SIGTERM)."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from nanopos_msgs.msg import ActuationFrame, StageMeasurementFrame
     from nanopos_plant.nodes import frames, topics
@@ -73,13 +94,12 @@ def run_pong() -> int:
         u = -1e6 * float(msg.displacement[0])  # a trivial law on the sample, so it is read
         pub.publish(frames.actuation_sample_msg(k, msg.sample_rate_hz, u, 0.0, u / 20.0))
 
-    node.create_subscription(StageMeasurementFrame, ping, on_measurement, topics.lockstep_qos())
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    subscription = node.create_subscription(StageMeasurementFrame, ping, on_measurement, topics.lockstep_qos())
+    spin = _waiter(node, subscription, wait)
     print("pong ready", flush=True)
     try:
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            spin(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -90,10 +110,9 @@ def run_pong() -> int:
     return 0
 
 
-def run_ping(seconds: float) -> int:
+def run_ping(seconds: float, wait: str) -> int:
     """Send y_k, wait for u_k, repeat for `seconds` after a short warm-up; print the rate."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     from nanopos_msgs.msg import ActuationFrame, StageMeasurementFrame
     from nanopos_plant.models.samples import StageSample
@@ -104,17 +123,16 @@ def run_ping(seconds: float) -> int:
     ping, pong = _ping_topics()
     pub = node.create_publisher(StageMeasurementFrame, ping, topics.lockstep_qos())
     inbox: dict[int, float] = {}
-    node.create_subscription(ActuationFrame, pong, lambda m: inbox.__setitem__(int(m.first_sample),
-                                                                                float(m.control_voltage[0])),
-                             topics.lockstep_qos())
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    subscription = node.create_subscription(
+        ActuationFrame, pong, lambda m: inbox.__setitem__(int(m.first_sample), float(m.control_voltage[0])),
+        topics.lockstep_qos())
     deadline = time.monotonic() + 30.0
     while node.count_subscribers(ping) < 1 or node.count_publishers(pong) < 1:
-        executor.spin_once(timeout_sec=0.05)
+        time.sleep(0.05)
         if time.monotonic() > deadline:
             print("error: no pong process matched", file=sys.stderr)
             return 1
+    spin = _waiter(node, subscription, wait)
     fs = 100e3
     k = 0
     t_start = 0.0
@@ -128,7 +146,7 @@ def run_ping(seconds: float) -> int:
         sent = time.monotonic()
         republish = sent + 0.5
         while k not in inbox:
-            executor.spin_once(timeout_sec=0.05)
+            spin(0.05)
             now = time.monotonic()
             if k not in inbox and now > republish:  # a sample sent before the answer path matched
                 pub.publish(msg)
@@ -161,13 +179,13 @@ def _domain() -> int:
     return 10 + os.getpid() % 50
 
 
-def measure_ping_pong(session: Any) -> tuple[float, str]:
-    """(round trips per second of the bare ping-pong, note: "" or what stalled)."""
+def measure_ping_pong(session: Any, wait: str) -> tuple[float, str]:
+    """(round trips per second of the bare ping-pong waiting with `wait`, note: "" or what stalled)."""
     script = str(pathlib.Path(__file__).resolve())
-    pong = session.start([sys.executable, script, "--pong"], name="bench_pong")
+    pong = session.start([sys.executable, script, "--pong", "--wait", wait], name="bench_pong")
     if not pong.wait_for_output("pong ready", 30):
         raise RuntimeError("pong did not start:\n" + pong.output())
-    ping = session.start([sys.executable, script, "--ping", str(PING_SECONDS)], name="bench_ping")
+    ping = session.start([sys.executable, script, "--ping", str(PING_SECONDS), "--wait", wait], name="bench_ping")
     ping.process.wait(timeout=PING_SECONDS + 60)
     text = ping.output()
     ping.stop()
@@ -283,31 +301,39 @@ def main() -> int:
     session.env = ros_environment(session.domain_id)
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; ROS_DOMAIN_ID {session.domain_id}; "
           f"stage table_3_1 at 100 kHz, DI controller, lockstep runs of {LOCKSTEP_DURATION_S:g} s simulated")
-    pings: list[tuple[float, str]] = []
+    pings: dict[str, list[tuple[float, str]]] = {wait: [] for wait in WAITS}
     locks: list[tuple[float, float, int, str]] = []
     try:
         for _ in range(REPEATS):
-            pings.append(measure_ping_pong(session))
+            for wait in WAITS:
+                pings[wait].append(measure_ping_pong(session, wait))
             locks.append(measure_lockstep(session))
     finally:
         session.close()
     print()
-    print(f"{'run':4} {'bare rclpy ping-pong':>22} {'lockstep (statistics)':>22} {'lockstep (log)':>15} {'samples':>8}")
-    for i, ((p, _), (ls, ll, n, _)) in enumerate(zip(pings, locks, strict=True)):
-        print(f"{i + 1:<4} {p:17,.0f} /s  {ls:17,.0f} /s  {ll:10,.0f} /s  {n:8d}")
-    for i, ((_, p_note), (*_, l_note)) in enumerate(zip(pings, locks, strict=True)):
-        for what, note in (("ping-pong", p_note), ("lockstep", l_note)):
+    print("round trips per second (one sample each)")
+    header = "".join(f"{'ping-pong, ' + w:>22}" for w in WAITS)
+    print(f"{'run':4}{header} {'lockstep (statistics)':>22} {'lockstep (log)':>15} {'samples':>8}")
+    for i, (ls, ll, n, _) in enumerate(locks):
+        row = "".join(f"{pings[w][i][0]:19,.0f} /s" for w in WAITS)
+        print(f"{i + 1:<4}{row} {ls:19,.0f} /s {ll:12,.0f} /s {n:8d}")
+    for i, (*_, l_note) in enumerate(locks):
+        notes = [(f"ping-pong ({w})", pings[w][i][1]) for w in WAITS] + [("lockstep", l_note)]
+        for what, note in notes:
             if note:
                 print(f"     run {i + 1} {what}: {note}")
-    best_ping = max((p for p, _ in pings if p == p), default=float("nan"))
+    best = {w: max((p for p, _ in pings[w] if p == p), default=float("nan")) for w in WAITS}
     best_lock = max((r[0] for r in locks if r[0] == r[0]), default=float("nan"))
-    ratio = best_lock / best_ping
+    fastest = max(WAITS, key=lambda w: best[w] if best[w] == best[w] else -1.0)
     print()
-    print(f"best bare ping-pong: {best_ping:,.0f} round trips/s; best lockstep: {best_lock:,.0f} samples/s "
-          f"({best_lock / 100e3:.2%} of real time at 100 kHz)")
+    print("best bare ping-pong: " + ", ".join(f"{w} {best[w]:,.0f} /s" for w in WAITS)
+          + f"; best lockstep: {best_lock:,.0f} samples/s ({best_lock / 100e3:.2%} of real time at 100 kHz)")
+    print("lockstep / ping-pong: " + ", ".join(f"{w} {best_lock / best[w]:.1%}" for w in WAITS))
     print(f"load average at the end: {os.getloadavg()[0]:.1f}")
+    ratio = best_lock / best[fastest]
     ok = ratio >= TARGET
-    print(f"{'PASS' if ok else 'FAIL'}  lockstep >= {TARGET:.0%} of the bare ping-pong ({ratio:.1%})")
+    verdict = 'PASS' if ok else 'FAIL'
+    print(f"{verdict}  lockstep >= {TARGET:.0%} of the fastest bare ping-pong ({fastest}: {ratio:.1%})")
     return 0
 
 
@@ -315,11 +341,12 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ping", type=float, metavar="SECONDS", help="(internal) the pinging process")
     parser.add_argument("--pong", action="store_true", help="(internal) the answering process")
+    parser.add_argument("--wait", choices=WAITS, default="lean", help="(internal) how ping and pong wait")
     options = parser.parse_args()
     if options.pong:
-        raise SystemExit(run_pong())
+        raise SystemExit(run_pong(options.wait))
     if options.ping is not None:
-        raise SystemExit(run_ping(options.ping))
+        raise SystemExit(run_ping(options.ping, options.wait))
     if os.environ.get("NANOPOS_ENV_SOURCED") != "1":  # rclpy and nanopos_msgs need env.sh
         command = f"source {ROOT / 'env.sh'} && exec {sys.executable} {pathlib.Path(__file__).resolve()}"
         raise SystemExit(subprocess.call(["bash", "-c", command]))

@@ -106,3 +106,24 @@ def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_sessio
     assert any(s["name"] == "/stage" and s["level"] == 2 and "safe state" in s["message"] for s in statuses), statuses
     assert stage.alive()
     assert stage.stop() == 0
+
+
+def test_lockstep_nodes_answer_services_and_exit_promptly_on_a_signal(ros_session):
+    """The lockstep waits on its own topics (nanopos_plant.nodes.lockstep); the nodes must still
+    answer parameter services while in step and leave at once on SIGINT / SIGTERM (a controller
+    was once seen spinning in destroy_node after SIGTERM, its lockstep wait set still holding the
+    subscriptions; LockstepWait.destroy now releases them first)."""
+    stage = ros_session.start_node("nanopos_plant", "stage")
+    ros_session.start_node("nanopos_plant", "trajectory")
+    controller = ros_session.start_node("nanopos_control", "di_controller")
+    assert stage.wait_for_output("lockstep running", 30), stage.output()
+    changed = ros_session.nanopos("param", "set", "/di_controller", "integral_gain", "5e10", timeout_s=30)
+    assert changed.returncode == 0, changed.stdout + changed.stderr
+    assert controller.wait_for_output("applied at sample", 10), controller.output()
+    for process, signum in ((controller, signal.SIGTERM), (stage, signal.SIGINT)):
+        start = time.monotonic()
+        process.signal(signum)
+        process.process.wait(timeout=10)
+        # 5 s: shutdown is a few hundred ms here; a hang is for ever (the session kills it after 10 s)
+        assert time.monotonic() - start < 5.0, process.output()
+        assert process.process.returncode == 0, process.output()

@@ -63,6 +63,33 @@ def test_stamps_are_k_over_fs_exactly():
     assert frames.clock_message(50, 40e3).clock.nanosec == 1_250_000
 
 
+def test_sample_writers_reuse_one_message_and_equal_the_constructed_ones():
+    """The lockstep's in-place writers give the bytes of the constructor helpers, sample after sample."""
+    y_writer = frames.MeasurementSampleWriter(100e3)
+    u_writer = frames.ActuationSampleWriter(100e3)
+    for k in (0, 7, 123_456_789):
+        sample = StageSample(1e-9 * k, -0.5, 2e-7, 0.25, 3.0 + k, 1.5e-9)
+        msg = y_writer(k, sample)
+        assert msg is y_writer.msg
+        assert serialize_message(msg) == serialize_message(frames.measurement_sample_msg(k, 100e3, sample))
+        u = u_writer(k, 1.0 / 3.0, 0.0, 1.0 / 60.0)
+        assert serialize_message(u) == serialize_message(frames.actuation_sample_msg(k, 100e3, 1.0 / 3.0, 0.0,
+                                                                                     1.0 / 60.0))
+    assert y_writer(1, StageSample(0, 0, 0, 0, 1, 0)).applied_voltage[0] == 1.0  # ints stored as doubles
+
+
+def test_integer_rate_stamps_round_like_the_exact_fraction():
+    """The integer fast path of an integral fs rounds half to even, as round(Fraction) does."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(3)
+    for fs in (3.0, 7.0, 48e3, 100e3, 2e9, 3e9):  # 2e9, 3e9: exact halves and thirds of a nanosecond
+        for k in [0, 1, 2, 3, 5, *rng.integers(0, 10**12, 200).tolist()]:
+            exact = round(Fraction(int(k)) * 10**9 / Fraction(fs))
+            assert frames.stamp_nanoseconds(int(k), fs) == exact, (k, fs)
+    assert frames.stamp(1, 2e9).nanosec == 0 and frames.stamp(3, 2e9).nanosec == 2  # 0.5 -> 0, 1.5 -> 2
+
+
 def test_arrays_of_different_lengths_are_rejected():
     with pytest.raises(ValueError, match="different lengths"):
         frames.ReferenceArrays(0, 1e3, np.zeros(3), np.zeros(3), np.zeros(2))

@@ -45,6 +45,9 @@ from nanopos_plant.nodes.common import (
     run_node_loop,
     specs_from_dataclass,
 )
+from nanopos_plant.nodes.lockstep import LockstepCallbackGroup, LockstepWait, drain
+
+DRAIN_PERIOD_S = 0.02  # distributed mode: parameter services are answered this often while in lockstep
 
 Docs = Mapping[str, tuple[str, str, float | None, float | None]]
 
@@ -128,6 +131,7 @@ class ControllerNode(NanoposNode):
         self.law = self._check(values, None)
         self.port = LawPort(self.law)
         self._applied = values
+        self._dac_gain = _amplifier_gain(values)  # DAC value = u / gain (cached: get_preset builds the stage)
         # composed mode: the loop node sets this to forward stage requirements in-process
         self.on_requirements: Callable[[dict[str, Any]], None] | None = None
         # composed mode: the other nodes of the loop by name (the loop sets it; empty when run alone)
@@ -138,6 +142,9 @@ class ControllerNode(NanoposNode):
             ActuationFrame, topics.axis_topic(self.axis, topics.ACTUATION), topics.frame_qos())
         self._stage_client: AsyncParameterClient | None = None
         self._refs: dict[int, frames.ReferenceArrays] = {}
+        self._ref_samples: dict[int, list[ReferenceSample]] = {}  # by first sample: _refs' samples
+        self._feedforward = binding.role == "feedforward"
+        self._u_message = frames.ActuationSampleWriter(self.sample_rate_hz)  # u_k of the lockstep
         self._waiting: dict[int, StageSample] = {}
         self._next_k = 0
         self._last: tuple[int, ActuationFrame] | None = None
@@ -210,6 +217,8 @@ class ControllerNode(NanoposNode):
             else:
                 self.law = self.law.with_params(params)
                 self.port.bind(self.law)
+        if values["plant_preset"] != self._applied["plant_preset"]:
+            self._dac_gain = _amplifier_gain(values)
         self._applied = dict(values)
         requirements = self.stage_requirements()
         self.get_logger().info(f"applied at sample {self.sample_index()}: {params}")
@@ -280,6 +289,10 @@ class ControllerNode(NanoposNode):
     def _on_reference(self, msg: ReferenceFrame) -> None:
         ref = frames.reference_from_msg(msg)
         self._refs[ref.first_sample // self.frame_size] = ref
+        # the frame's samples built once (not per lockstep sample): r_k by index
+        self._ref_samples[ref.first_sample] = [
+            ReferenceSample(p, v, a) for p, v, a in zip(ref.position.tolist(), ref.velocity.tolist(),
+                                                        ref.acceleration.tolist(), strict=True)]
         self._process()
 
     def _on_measurement(self, msg: StageMeasurementFrame) -> None:
@@ -294,10 +307,13 @@ class ControllerNode(NanoposNode):
 
     def reference_at(self, k: int) -> ReferenceSample | None:
         ref = self._refs.get(k // self.frame_size)
-        return None if ref is None else ref.sample(k - ref.first_sample)
+        if ref is None:
+            return None
+        built = self._ref_samples.get(ref.first_sample)
+        return built[k - ref.first_sample] if built is not None else ref.sample(k - ref.first_sample)
 
     def _process(self) -> None:
-        n, fs = self.frame_size, self.sample_rate_hz
+        n = self.frame_size
         while self._next_k in self._waiting:
             k = self._next_k
             ref = self.reference_at(k)
@@ -307,10 +323,11 @@ class ControllerNode(NanoposNode):
             if k % n == 0 and k > 0:
                 self._flush()
                 self.apply_pending()  # frame boundary: before sample k = jN, as in the composed loop
-                self._refs.pop(k // n - 2, None)
+                old = self._refs.pop(k // n - 2, None)
+                if old is not None:
+                    self._ref_samples.pop(old.first_sample, None)
             u = self.port.step(ref, y)
-            msg = frames.actuation_sample_msg(k, fs, u, u if self.binding.role == "feedforward" else 0.0,
-                                              u / _amplifier_gain(self._applied))
+            msg = self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain)  # reused
             self._lockstep_pub.publish(msg)
             self._last = (k, msg)
             if not self._frame_u:
@@ -324,8 +341,8 @@ class ControllerNode(NanoposNode):
         if not self._frame_u:
             return
         u = self._frame_u
-        ff = u if self.binding.role == "feedforward" else [0.0] * len(u)
-        gain = _amplifier_gain(self._applied)
+        ff = u if self._feedforward else [0.0] * len(u)
+        gain = self._dac_gain
         self.publish_actuation(frames.ActuationArrays(self._frame_k0, self.sample_rate_hz, frames.as_float_array(u),
                                                       frames.as_float_array(ff),
                                                       frames.as_float_array([v / gain for v in u])))
@@ -336,15 +353,30 @@ class ControllerNode(NanoposNode):
         if not self._push_requirements_blocking(executor):
             return 0
         axis = self.axis
-        self.create_subscription(ReferenceFrame, topics.axis_topic(axis, topics.REFERENCE), self._on_reference,
-                                 topics.reference_qos())
+        lockstep = LockstepCallbackGroup()
+        reference = self.create_subscription(ReferenceFrame, topics.axis_topic(axis, topics.REFERENCE),
+                                             self._on_reference, topics.reference_qos(), callback_group=lockstep)
         self._lockstep_pub = self.create_publisher(
             ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION), topics.lockstep_qos())
-        self.create_subscription(StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT),
-                                 self._on_measurement, topics.lockstep_qos())
+        measurement = self.create_subscription(
+            StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT), self._on_measurement,
+            topics.lockstep_qos(), callback_group=lockstep)
         self.get_logger().info("lockstep: waiting for y_k on " + topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT))
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        # Per sample: wait for y_k (or a reference frame) alone and answer it; the executor (parameter
+        # services, /clock, the stage's parameter client) is drained without waiting every few ms and
+        # whenever the lockstep is quiet (see nanopos_plant.nodes.lockstep).
+        wait = LockstepWait(self, [measurement, reference])
+        context = self.context
+        last_drain = time.perf_counter()
+        try:
+            while context.ok():
+                taken = wait.poll(0.01)
+                now = time.perf_counter()
+                if not taken or now - last_drain > DRAIN_PERIOD_S:
+                    drain(executor)
+                    last_drain = now
+        finally:
+            wait.destroy()
         return 0
 
     @classmethod

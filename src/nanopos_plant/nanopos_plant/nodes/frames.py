@@ -45,10 +45,25 @@ def from_msg_array(values: Any) -> FloatArray:
 
 def stamp(k: int, sample_rate_hz: float) -> Time:
     """t_k = k / fs as a builtin_interfaces/Time, rounded to the nanosecond (exact arithmetic)."""
+    total_ns = stamp_nanoseconds(k, sample_rate_hz)
+    return Time(sec=int(total_ns // 10**9), nanosec=int(total_ns % 10**9))
+
+
+def stamp_nanoseconds(k: int, sample_rate_hz: float) -> int:
+    """t_k = k / fs in integer nanoseconds, rounded half to even (exact arithmetic)."""
     if k < 0:
         raise ValueError(f"sample index must be >= 0, got {k}")
-    total_ns = round(Fraction(int(k)) * 10**9 / Fraction(float(sample_rate_hz)))
-    return Time(sec=int(total_ns // 10**9), nanosec=int(total_ns % 10**9))
+    rate = float(sample_rate_hz)
+    whole = int(rate)
+    if whole == rate and whole > 0:
+        # An integral fs (the usual case): the same rounding (half to even) in integer arithmetic,
+        # ~10x faster than Fraction; the lockstep stamps every sample.
+        total_ns, rest = divmod(int(k) * 10**9, whole)
+        if 2 * rest > whole or (2 * rest == whole and total_ns & 1):
+            total_ns += 1
+    else:
+        total_ns = round(Fraction(int(k)) * 10**9 / Fraction(rate))
+    return int(total_ns)
 
 
 def clock_message(k: int, sample_rate_hz: float) -> Clock:
@@ -206,3 +221,48 @@ def actuation_sample_msg(k: int, sample_rate_hz: float, control_voltage: float, 
     msg.feedforward_voltage = array.array("d", (float(feedforward_voltage),))
     msg.dac_voltage = array.array("d", (float(dac_voltage),))
     return msg
+
+
+class MeasurementSampleWriter:
+    """y_k as a 1-sample StageMeasurementFrame, filling one message object in place.
+
+    What the stage publishes every lockstep sample: the generated message constructor and its
+    field setters cost ~10 us per message here, writing the values into the message's own
+    one-element arrays ~1 us. `publish` copies the message, so reuse is safe; the message
+    returned is overwritten by the next call (republish it before that, never keep it).
+    """
+
+    def __init__(self, sample_rate_hz: float) -> None:
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.msg = measurement_sample_msg(0, self.sample_rate_hz, StageSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        self._stamp = self.msg.header.stamp
+        self._arrays = [(name, getattr(self.msg, name)) for name in MEASUREMENT_CHANNELS]
+
+    def __call__(self, k: int, sample: StageSample) -> StageMeasurementFrame:
+        msg = self.msg
+        msg.first_sample = int(k)
+        total_ns = stamp_nanoseconds(k, self.sample_rate_hz)
+        self._stamp.sec, self._stamp.nanosec = total_ns // 10**9, total_ns % 10**9
+        for name, values in self._arrays:
+            values[0] = getattr(sample, name)  # array('d'): stored as a double whatever the type
+        return msg
+
+
+class ActuationSampleWriter:
+    """u_k as a 1-sample ActuationFrame, filling one message object in place (see
+    MeasurementSampleWriter: the returned message is overwritten by the next call)."""
+
+    def __init__(self, sample_rate_hz: float) -> None:
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.msg = actuation_sample_msg(0, self.sample_rate_hz, 0.0, 0.0, 0.0)
+        self._stamp = self.msg.header.stamp
+        self._u, self._u_ff, self._dac = self.msg.control_voltage, self.msg.feedforward_voltage, self.msg.dac_voltage
+
+    def __call__(self, k: int, control_voltage: float, feedforward_voltage: float,
+                 dac_voltage: float) -> ActuationFrame:
+        msg = self.msg
+        msg.first_sample = int(k)
+        total_ns = stamp_nanoseconds(k, self.sample_rate_hz)
+        self._stamp.sec, self._stamp.nanosec = total_ns // 10**9, total_ns % 10**9
+        self._u[0], self._u_ff[0], self._dac[0] = control_voltage, feedforward_voltage, dac_voltage
+        return msg

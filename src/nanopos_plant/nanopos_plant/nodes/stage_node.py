@@ -85,6 +85,7 @@ from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage, StageC
 from nanopos_plant.models.stage_file import StageDefinition, resolve_stage
 from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
+from nanopos_plant.nodes.lockstep import LockstepCallbackGroup, LockstepWait, drain
 
 EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear",
           "fault_sensor_nan", "fault_sensor_stuck", "saturate")
@@ -98,6 +99,8 @@ FILE_HYSTERESIS = "file"  # hysteresis_set: the Coleman-Hodgdon parameters of th
 # safe-state causes
 CAUSE_EVENT, CAUSE_WATCHDOG, CAUSE_DATA = "event", "watchdog", "data"
 MAX_BACKLOG = 200_000  # samples kept for the controllers to catch up after a watchdog trip
+LOCKSTEP_POLL_S = 0.01  # a lockstep wait this long without u_k: drain the executor, check the watchdog
+DRAIN_PERIOD_S = 0.02  # lockstep: parameter services and stage events are answered this often (frame boundaries)
 
 
 def one_line(error: BaseException) -> str:
@@ -611,6 +614,8 @@ class StageNode(NanoposNode):
         self.create_service(RequestStageEvent, topics.axis_topic(axis, topics.REQUEST_STAGE_EVENT),
                             self._on_event_request)
         self._lockstep_pub: Any = None
+        self._lockstep_wait: LockstepWait | None = None
+        self._sources = int(values["lockstep_sources"])  # lockstep_sources, as applied
         self._inbox: dict[int, list[float]] = {}
         self._peer_k = 0  # distributed mode: the next sample the controllers will answer
         self._backlog: list[tuple[int, StageSample]] = []  # y_k they have not answered (watchdog)
@@ -643,6 +648,7 @@ class StageNode(NanoposNode):
         self.safe.ramp_step = float(new["safe_ramp_rate_v_per_s"]) / self.sample_rate_hz
         self.stuck.window = max(1, round(float(new["stuck_window_s"]) * self.sample_rate_hz))
         self.stuck.voltage_span_v = float(new["stuck_voltage_span_v"])
+        self._sources = int(new["lockstep_sources"])
         self._applied = new
         if changed:
             self.get_logger().info(f"applied at sample {stage.k}: " + ", ".join(f"{n}={new[n]}" for n in changed))
@@ -875,10 +881,12 @@ class StageNode(NanoposNode):
 
     def _take_u(self, k: int) -> float | None:
         got = self._inbox.get(k)
-        sources = int(self._applied["lockstep_sources"])
+        sources = self._sources
         if got is None or len(got) < sources:
             return None
         del self._inbox[k]
+        if sources == 1:
+            return got[0]
         total = 0.0
         for u in got[:sources]:
             total += u
@@ -893,24 +901,28 @@ class StageNode(NanoposNode):
         (volatile: it missed the earlier ones) learns how far the loop is and publishes the reference
         frames the controllers wait for.
         """
-        msg = frames.measurement_sample_msg(k, self.sample_rate_hz, y)
+        msg = self._y_message(k, y)  # reused: republished below only until the next sample
         self._lockstep_pub.publish(msg)
-        timeout = float(self._applied["actuation_timeout_s"])
+        wait = self._lockstep_wait
+        assert wait is not None
         start = time.monotonic()
         republish = start + 0.5
-        while rclpy.ok():
+        context = self.context
+        while context.ok():
             u = self._take_u(k)
             if u is not None:
                 return u
+            if wait.poll(LOCKSTEP_POLL_S):  # the per-sample path: u_k arrives, nothing else is looked at
+                continue
+            drain(executor)  # a quiet moment: parameter services, stage event requests
             now = time.monotonic()
-            if started and now - start > timeout:
+            if started and now - start > float(self._applied["actuation_timeout_s"]):
                 return None
             if now > republish:
                 if not started:
                     self._lockstep_pub.publish(msg)
                 self.publish_clock(self.kernel.k)
                 republish = now + 0.5
-            executor.spin_once(timeout_sec=0.05)
         return None
 
     def run_distributed(self, executor: SingleThreadedExecutor) -> int:
@@ -918,8 +930,11 @@ class StageNode(NanoposNode):
         axis = self.axis
         self._lockstep_pub = self.create_publisher(
             StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT), topics.lockstep_qos())
-        self.create_subscription(ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION),
-                                 self._on_lockstep_actuation, topics.lockstep_qos())
+        actuation = self.create_subscription(ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION),
+                                             self._on_lockstep_actuation, topics.lockstep_qos(),
+                                             callback_group=LockstepCallbackGroup())
+        self._lockstep_wait = LockstepWait(self, [actuation])
+        self._y_message = frames.MeasurementSampleWriter(self.sample_rate_hz)
         self._set_phase("waiting for the controller process(es) on the lockstep topics")
         self.get_logger().info("waiting for controllers on " + topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION))
         while rclpy.ok() and not self._peers_ready():
@@ -928,29 +943,35 @@ class StageNode(NanoposNode):
         self.frame_boundary()
         self.get_logger().info("lockstep running")
         self._set_phase("lockstep running")
-        fs, n_frame = self.sample_rate_hz, self.frame_size
+        n_frame = self.frame_size
         guard, kernel = self.guard, self.kernel
         delay = int(self._applied["computational_delay"]) == 1
         u_prev = 0.0
         started = False
         samples: list[StageSample] = []
-        frame_start_wall = time.perf_counter()
-        while rclpy.ok():
-            duration = float(self._applied["duration_s"])
+        frame_start_wall = last_drain = time.perf_counter()
+        context = self.context
+        end = self._end_sample()
+        while context.ok():
             k = kernel.k
-            if duration > 0 and k >= round(duration * fs):
+            if k % n_frame == 0 and samples == []:
+                now = time.perf_counter()
+                if now - last_drain > DRAIN_PERIOD_S:  # parameter services, event requests: no wait
+                    drain(executor)
+                    last_drain = now
+                self.frame_boundary()
+                end = self._end_sample()  # duration_s changes apply here, like every parameter
+            if k >= end:
                 self._flush(samples)
                 self.wait_for_delivery()
-                self.get_logger().info(f"duration {duration:g} s reached at sample {k}")
+                self.get_logger().info(f"duration {self._applied['duration_s']:g} s reached at sample {k}")
                 return 0
-            if k % n_frame == 0 and samples == []:
-                self.frame_boundary()
             y = guard.measure()
             u = 0.0
             if self._peer_k == k:  # the controllers are in step
                 got = self._wait_for_u(executor, k, y, started)
                 if got is None:
-                    if not rclpy.ok():
+                    if not context.ok():
                         break
                     self._backlog = [(k, y)]
                     self.enter_safe_state(f"no actuation u_k within actuation_timeout_s = "
@@ -961,7 +982,7 @@ class StageNode(NanoposNode):
                     self._peer_k = k + 1
             elif len(self._backlog) < MAX_BACKLOG:
                 self._backlog.append((k, y))  # to replay when the controllers answer again
-            if not rclpy.ok():
+            if not context.ok():
                 break
             if delay:
                 u_dac, u_prev = u_prev, u
@@ -978,6 +999,11 @@ class StageNode(NanoposNode):
                 self._hold_safe_state(executor)
                 frame_start_wall = time.perf_counter()
         return 0
+
+    def _end_sample(self) -> float:
+        """The sample at which duration_s is reached (inf: run until stopped)."""
+        duration = float(self._applied["duration_s"])
+        return round(duration * self.sample_rate_hz) if duration > 0 else math.inf
 
     def _flush(self, samples: list[StageSample]) -> None:
         if not samples:
@@ -1014,8 +1040,11 @@ class StageNode(NanoposNode):
                "send the stage event fault_clear to resume the lockstep"))
         last_stats = 0.0
         republish = 0.0
+        wait = self._lockstep_wait
+        assert wait is not None
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
+            wait.poll(0.05)  # u_k of the controllers (the executor leaves the lockstep topics alone)
+            drain(executor)
             self._apply_events()
             self.apply_pending()
             now = time.monotonic()
@@ -1047,6 +1076,12 @@ class StageNode(NanoposNode):
                 self.publish_clock(self.kernel.k)  # see _wait_for_u: the reference must get ahead
                 last_stats = now
         self._inbox = {k: v for k, v in self._inbox.items() if k >= self.kernel.k}
+
+    def destroy_node(self) -> None:
+        if self._lockstep_wait is not None:
+            self._lockstep_wait.destroy()
+            self._lockstep_wait = None
+        super().destroy_node()
 
 
 def run_standalone(args: list[str] | None = None) -> int:
