@@ -28,7 +28,6 @@ from typing import Any, cast
 
 import numpy as np
 from rclpy.duration import Duration
-from rclpy.executors import ConditionReachedException, Executor, ShutdownException, TimeoutException
 from rclpy.node import Node
 
 from nanopos_bringup.display import ACTUATION_FIELDS, DISPLAY_FIELDS, DisplayBatch, DisplayTap
@@ -82,22 +81,6 @@ def find_node(name: str) -> NodeEntry:
             raise ValueError(f"{module_name} has no NODE_CLASS: it cannot be composed")
         return NodeEntry(name, package, module, node_class)
     raise ValueError(f"no node '{name}' in {', '.join(PACKAGES)} (looked for <pkg>.nodes.{name}_node)")
-
-
-def drain(executor: Executor, max_callbacks: int = 100) -> int:
-    """Run the callbacks that are ready now (parameter services, events, …) without waiting."""
-    done = 0
-    while done < max_callbacks:
-        try:
-            handler, _entity, _node = executor.wait_for_ready_callbacks(0.0)
-        except (TimeoutException, ShutdownException, ConditionReachedException):
-            break
-        handler()
-        exception = handler.exception()
-        if exception is not None:
-            raise exception
-        done += 1
-    return done
 
 
 class ComposedLoop:

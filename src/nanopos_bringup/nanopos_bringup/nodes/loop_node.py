@@ -44,9 +44,10 @@ import rclpy
 from ament_index_python.packages import get_package_prefix
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from nanopos_bringup.composition import ComposedLoop, drain, find_node
+from nanopos_bringup.composition import ComposedLoop, find_node
 from nanopos_bringup.display import DisplayTap
 from nanopos_plant.nodes.common import STATUS_OK, NanoposNode, ParameterSpec
+from nanopos_plant.nodes.lockstep import drain
 
 MODES = ("composed", "distributed")
 DRAIN_PERIOD_S = 0.003  # ready callbacks (parameter services, events, /clock) are run this often

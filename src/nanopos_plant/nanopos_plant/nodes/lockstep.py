@@ -51,9 +51,13 @@ class LockstepWait:
             raise ValueError("LockstepWait needs at least one subscription")
         self.node = node
         self.subscriptions = list(subscriptions)
-        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, 0, 0, node.context.handle)
+        handle = node.context.handle
+        if handle is None:
+            raise RuntimeError("LockstepWait needs a node of a live context")
+        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, 0, 0, handle)
         self._sigint = SignalHandlerGuardCondition(context=node.context)
-        self._entries = [(s.handle, s.msg_type, s.raw, s.callback) for s in self.subscriptions]
+        self._entries: list[tuple[Any, Any, bool, Any]] = [(s.handle, s.msg_type, s.raw, s.callback)
+                                                           for s in self.subscriptions]
 
     def poll(self, timeout_s: float) -> int:
         """Wait up to `timeout_s` for a message on any of the subscriptions; take every message

@@ -4,8 +4,11 @@ Run alone (`nanopos run nanopos_plant stage`) it owns the loop of the distribute
 sample k it publishes y_k (a 1-sample frame on /<axis>/lockstep/measurement), waits for u_k from
 the controller process(es) on /<axis>/lockstep/actuation, advances the stage, and every
 `frame_size` samples publishes its frame, /clock and the loop statistics, and applies pending
-parameter changes and stage events. In the composed mode the loop node (nanopos_bringup) creates
-this same node in its process and steps the kernel itself.
+parameter changes and stage events. Per sample it waits on the lockstep topic alone
+(nanopos_plant.nodes.lockstep); parameter services and stage event requests are answered every
+20 ms of wall time at a frame boundary, and whenever no u_k has come for 10 ms. In the composed
+mode the loop node (nanopos_bringup) creates this same node in its process and steps the kernel
+itself.
 
 Safe state. The actuator command is ramped to 0 V at `safe_ramp_rate_v_per_s` and held there; the
 loop statistics (`safe_state`, `watchdog_trips`), /diagnostics (ERROR with the reason), the log
@@ -978,6 +981,9 @@ class StageNode(NanoposNode):
                                           f"{self._applied['actuation_timeout_s']:g} s (controller gone?)",
                                           CAUSE_WATCHDOG)
                 else:
+                    if not started:
+                        self.get_logger().info(f"first u_k (sample {k}) {time.perf_counter() - frame_start_wall:.2f} s "
+                                               "after the lockstep started")
                     u, started = got, True
                     self._peer_k = k + 1
             elif len(self._backlog) < MAX_BACKLOG:
