@@ -1084,8 +1084,9 @@ class StageNode(NanoposNode):
         self._inbox = {k: v for k, v in self._inbox.items() if k >= self.kernel.k}
 
     def destroy_node(self) -> None:
-        if self._lockstep_wait is not None:
-            self._lockstep_wait.destroy()
+        wait = getattr(self, "_lockstep_wait", None)  # absent when __init__ failed (rclpy cleans up anyway)
+        if wait is not None:
+            wait.destroy()
             self._lockstep_wait = None
         super().destroy_node()
 
