@@ -16,8 +16,12 @@ of `--phase-s` seconds:
           measured is what that costs the loop (its selection and publication of the displayed
           samples, one subscriber-count look-up per 0.5 s) plus the bridge's share of the CPUs.
 
-Throughput = increase of the loop's `samples` counter (/x/loop_statistics, read by this script
-on a thread of its own that takes every message at once) over the phase's wall time. Each
+Throughput = increase of the loop's `samples` counter over the phase's wall time. The script
+reads it from /x/display/loop_statistics (~10 Hz, the message's arrival time taken within 2 ms),
+in idle phases too, rather than from the per-frame /x/loop_statistics (~2 500 messages/s): the
+measuring process should not load the machine's second CPU, which the bridge and the viewer
+share. So in idle phases the loop publishes its 10 Hz display statistics (to this script) but no
+display samples. Each
 viewed phase is compared with the mean of the idle phases either side (a shared machine
 drifts); the script prints every phase, the ratios, their median and PASS/FAIL for overhead
 < 5 %. Beside it: the loop's CPU time per sample (what serving the bridge's readers adds inside
@@ -70,13 +74,11 @@ def main() -> int:
         print("source env.sh first (the benchmark starts the installed nodes)", file=sys.stderr)
         return 2
 
-    import threading
-
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from nanopos_msgs.msg import LoopStatistics
+    from nanopos_plant.nodes import topics
+    from nanopos_plant.nodes.lockstep import LockstepCallbackGroup
     from nanopos_tools.foxglove.client import FoxgloveClient
     from nanopos_tools.testing import RosTestSession
 
@@ -85,19 +87,15 @@ def main() -> int:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rclpy.init()
     node = rclpy.create_node("foxglove_overhead_bench")
-    latest: dict[str, int] = {}
-    node.create_subscription(LoopStatistics, "/x/loop_statistics", lambda m: latest.__setitem__("samples", m.samples),
-                             QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                                        reliability=ReliabilityPolicy.BEST_EFFORT))
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    stop = threading.Event()
+    # The loop's 10 Hz display statistics, not its per-frame /x/loop_statistics (see the module
+    # docstring); taken when the counter is read — no callback, no executor, no thread.
+    statistics_reader = node.create_subscription(
+        LoopStatistics, topics.axis_topic("x", topics.DISPLAY_STATISTICS), lambda _msg: None,
+        topics.display_qos(), callback_group=LockstepCallbackGroup())
 
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    def latest_samples() -> int | None:
+        got = statistics_reader.handle.take_message(LoopStatistics, False)
+        return None if got is None else int(got[0].samples)
     try:
         loop = session.start_node("nanopos_bringup", "loop", "-p", "real_time_factor:=0.0",
                                   "-p", f"frame_size:={args.frame_size}",
@@ -111,13 +109,16 @@ def main() -> int:
         assert match is not None
 
         def samples_now() -> tuple[float, int, float]:
-            before = latest.get("samples")
+            """(arrival time of the next statistics message, the loop's samples counter, its CPU seconds)."""
+            while latest_samples() is not None:  # drop the ones kept from before
+                pass
             deadline = time.monotonic() + 10.0
-            while latest.get("samples") == before and time.monotonic() < deadline:
-                time.sleep(0.005)
-            if latest.get("samples") == before:
-                raise RuntimeError(f"/x/loop_statistics stopped (loop alive: {loop.alive()})")
-            return time.monotonic(), int(latest["samples"]), group_cpu_s(loop.process.pid)
+            while time.monotonic() < deadline:
+                time.sleep(0.002)
+                samples = latest_samples()
+                if samples is not None:
+                    return time.monotonic(), samples, group_cpu_s(loop.process.pid)
+            raise RuntimeError(f"/x/loop_statistics stopped (loop alive: {loop.alive()})")
 
         with FoxgloveClient(f"ws://127.0.0.1:{match.group(1)}", timeout_s=30.0, keep_payloads=False) as client:
             client.wait_for(lambda: client.channel_by_topic("/x/loop") is not None
@@ -170,8 +171,6 @@ def main() -> int:
               f"({100 * (1 - median):.1f} %)")
         return 0 if verdict == "PASS" else 1
     finally:
-        stop.set()
-        spinner.join(timeout=2.0)
         node.destroy_node()
         rclpy.shutdown()
         session.close()
