@@ -1,6 +1,6 @@
 """What the Foxglove bridge costs the composed loop (issue 14, target: < 5 % of its throughput).
 
-    source env.sh && python bench/foxglove_overhead.py [--phase-s 5] [--cycles 4]
+    source env.sh && python bench/foxglove_overhead.py [--phase-s 5] [--cycles 6]
 
 One composed loop (`nanopos run nanopos_bringup loop`, DI on Table 3.1 at 100 kHz, frames of
 100, as fast as possible), one bridge (`nanopos run nanopos_tools foxglove_bridge`) and one
@@ -66,7 +66,7 @@ def group_cpu_s(pgid: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--phase-s", type=float, default=5.0, help="wall time of each phase")
-    parser.add_argument("--cycles", type=int, default=4, help="idle/viewed pairs (plus one idle phase)")
+    parser.add_argument("--cycles", type=int, default=6, help="idle/viewed pairs (plus one idle phase)")
     parser.add_argument("--frame-size", type=int, default=100, help="samples per frame of the loop (all its nodes)")
     parser.add_argument("--display-rate-hz", type=float, default=200.0)
     args = parser.parse_args()

@@ -270,3 +270,18 @@ def test_parameters_listed_and_a_rejected_set_keeps_the_old_value_with_the_reaso
     unknown = client.set_parameters([{"name": "/di_controller/no_such_gain", "value": 1.0}], "set-unknown")
     assert unknown["parameters"] == []
     client.wait_for(lambda: any("no_such_gain" in s["message"] for s in client.statuses), 10, "status")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_IDLE is Linux's")
+def test_the_bridge_runs_at_the_lowest_cpu_priority_threads_started_later_included():
+    """`background` (default): the bridge waits for idle CPU time instead of taking it from the loop."""
+    code = ("import os, threading\n"
+            "from nanopos_tools.nodes.foxglove_bridge_node import run_in_background\n"
+            "print(run_in_background())\n"
+            "seen = []\n"
+            "t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))\n"
+            "t.start(); t.join()\n"
+            "print(os.sched_getscheduler(0) == os.SCHED_IDLE, seen[0] == os.SCHED_IDLE)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["SCHED_IDLE", "True", "True"], result.stdout

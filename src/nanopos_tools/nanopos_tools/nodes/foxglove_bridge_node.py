@@ -44,9 +44,11 @@ Parameters of the bridge:
   discovery_period_s (float, s)   how often to look for new topics and nodes
   parameter_timeout_s (float, s)  longest wait for a node's parameter service
   frame_depth (int, read-only)    history depth of the frame subscriptions
+  background (bool, read-only)    lowest CPU priority (SCHED_IDLE, else nice 19; default true)
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -96,6 +98,8 @@ SPECS = [
     ParameterSpec("parameter_timeout_s", 3.0, "longest wait for a node's parameter service", "s", 0.1, 60.0),
     ParameterSpec("frame_depth", 10, "history depth of the frame subscriptions (keep last)", "messages",
                   1, 10000, read_only=True),
+    ParameterSpec("background", True, "run at the lowest CPU priority (Linux SCHED_IDLE, else nice 19) so "
+                  "that serving a viewer never takes CPU time from the loop", read_only=True),
 ]
 DATA_SPIN_S = 0.05  # longest wait of the data thread before it looks at Foxglove's subscriptions
 FRAME_TYPES = {"reference": ReferenceFrame, "measurement": StageMeasurementFrame, "actuation": ActuationFrame}
@@ -184,6 +188,8 @@ class FoxgloveBridgeNode(NanoposNode):
                                             enable_rosout=False, context=self.context)
         self._data_executor = SingleThreadedExecutor(context=self.context)
         self._data_executor.add_node(self._data_node)
+        if self.values["background"]:
+            self.get_logger().info(f"CPU priority: {run_in_background()}")
         self._data_thread = threading.Thread(target=self._spin_data, name="foxglove-data", daemon=True)
         self._discovery_timer = self.create_timer(float(self.values["discovery_period_s"]), self._discover,
                                                   clock=steady)
@@ -416,6 +422,27 @@ class FoxgloveBridgeNode(NanoposNode):
             self.parameters.destroy()
             super().destroy_node()
 
+
+
+def run_in_background() -> str:
+    """Every thread of this process (and those it starts later, which inherit it) at the lowest
+    CPU priority: SCHED_IDLE where Linux offers it, else nice 19. A viewer on a machine whose CPUs
+    the loop needs then waits for idle CPU time instead of taking it (on the 2-CPU test machine
+    the bridge and its viewer sharing the loop's CPUs cost a flat-out loop a few per cent).
+    Returns what was set."""
+    policy = getattr(os, "SCHED_IDLE", None)
+    if policy is not None and os.path.isdir("/proc/self/task"):
+        try:
+            for tid in os.listdir("/proc/self/task"):
+                os.sched_setscheduler(int(tid), policy, os.sched_param(0))
+            return "SCHED_IDLE"
+        except (OSError, ValueError):
+            pass
+    try:
+        os.nice(19 - os.nice(0))
+        return "nice 19"
+    except OSError as error:
+        return f"unchanged ({error})"
 
 
 def main(args: list[str] | None = None) -> None:
