@@ -45,9 +45,7 @@ from nanopos_plant.nodes.common import (
     run_node_loop,
     specs_from_dataclass,
 )
-from nanopos_plant.nodes.lockstep import LockstepCallbackGroup, LockstepWait, drain
-
-DRAIN_PERIOD_S = 0.02  # distributed mode: parameter services are answered this often while in lockstep
+from nanopos_plant.nodes.lockstep import DRAIN_PERIOD_S, LockstepCallbackGroup, LockstepWait, drain
 
 Docs = Mapping[str, tuple[str, str, float | None, float | None]]
 
@@ -141,8 +139,8 @@ class ControllerNode(NanoposNode):
         self._actuation_pub = self.create_publisher(
             ActuationFrame, topics.axis_topic(self.axis, topics.ACTUATION), topics.frame_qos())
         self._stage_client: AsyncParameterClient | None = None
-        self._refs: dict[int, frames.ReferenceArrays] = {}
-        self._ref_samples: dict[int, list[ReferenceSample]] = {}  # by first sample: _refs' samples
+        # reference frames by frame index j = k0 // N: (k0, the frame's samples, built once per frame)
+        self._refs: dict[int, tuple[int, list[ReferenceSample]]] = {}
         self._feedforward = binding.role == "feedforward"
         self._u_message = frames.ActuationSampleWriter(self.sample_rate_hz)  # u_k of the lockstep
         self._waiting: dict[int, StageSample] = {}
@@ -287,12 +285,10 @@ class ControllerNode(NanoposNode):
         return True
 
     def _on_reference(self, msg: ReferenceFrame) -> None:
-        ref = frames.reference_from_msg(msg)
-        self._refs[ref.first_sample // self.frame_size] = ref
-        # the frame's samples built once (not per lockstep sample): r_k by index
-        self._ref_samples[ref.first_sample] = [
-            ReferenceSample(p, v, a) for p, v, a in zip(ref.position.tolist(), ref.velocity.tolist(),
-                                                        ref.acceleration.tolist(), strict=True)]
+        k0 = int(msg.first_sample)
+        self._refs[k0 // self.frame_size] = (k0, [
+            ReferenceSample(p, v, a) for p, v, a in zip(msg.position.tolist(), msg.velocity.tolist(),
+                                                        msg.acceleration.tolist(), strict=True)])
         self._process()
 
     def _on_measurement(self, msg: StageMeasurementFrame) -> None:
@@ -307,10 +303,7 @@ class ControllerNode(NanoposNode):
 
     def reference_at(self, k: int) -> ReferenceSample | None:
         ref = self._refs.get(k // self.frame_size)
-        if ref is None:
-            return None
-        built = self._ref_samples.get(ref.first_sample)
-        return built[k - ref.first_sample] if built is not None else ref.sample(k - ref.first_sample)
+        return None if ref is None else ref[1][k - ref[0]]
 
     def _process(self) -> None:
         n = self.frame_size
@@ -323,9 +316,7 @@ class ControllerNode(NanoposNode):
             if k % n == 0 and k > 0:
                 self._flush()
                 self.apply_pending()  # frame boundary: before sample k = jN, as in the composed loop
-                old = self._refs.pop(k // n - 2, None)
-                if old is not None:
-                    self._ref_samples.pop(old.first_sample, None)
+                self._refs.pop(k // n - 2, None)
             u = self.port.step(ref, y)
             msg = self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain)  # reused
             self._lockstep_pub.publish(msg)

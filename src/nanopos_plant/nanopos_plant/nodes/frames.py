@@ -66,6 +66,12 @@ def stamp_nanoseconds(k: int, sample_rate_hz: float) -> int:
     return int(total_ns)
 
 
+def _write_stamp(time_msg: Time, k: int, sample_rate_hz: float) -> None:
+    """Set an existing builtin_interfaces/Time to t_k in place."""
+    total_ns = stamp_nanoseconds(k, sample_rate_hz)
+    time_msg.sec, time_msg.nanosec = total_ns // 10**9, total_ns % 10**9
+
+
 def clock_message(k: int, sample_rate_hz: float) -> Clock:
     """/clock at t_k = k / fs."""
     return Clock(clock=stamp(k, sample_rate_hz))
@@ -209,7 +215,7 @@ def measurement_sample_msg(k: int, sample_rate_hz: float, sample: StageSample) -
 
 def sample_from_measurement_msg(msg: StageMeasurementFrame, i: int = 0) -> StageSample:
     """The i-th sample of a measurement frame as a StageSample."""
-    return StageSample(**{name: float(getattr(msg, name)[i]) for name in MEASUREMENT_CHANNELS})
+    return StageSample(*[float(getattr(msg, name)[i]) for name in MEASUREMENT_CHANNELS])  # the fields' order
 
 
 def actuation_sample_msg(k: int, sample_rate_hz: float, control_voltage: float, feedforward_voltage: float,
@@ -235,14 +241,12 @@ class MeasurementSampleWriter:
     def __init__(self, sample_rate_hz: float) -> None:
         self.sample_rate_hz = float(sample_rate_hz)
         self.msg = measurement_sample_msg(0, self.sample_rate_hz, StageSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        self._stamp = self.msg.header.stamp
         self._arrays = [(name, getattr(self.msg, name)) for name in MEASUREMENT_CHANNELS]
 
     def __call__(self, k: int, sample: StageSample) -> StageMeasurementFrame:
         msg = self.msg
         msg.first_sample = int(k)
-        total_ns = stamp_nanoseconds(k, self.sample_rate_hz)
-        self._stamp.sec, self._stamp.nanosec = total_ns // 10**9, total_ns % 10**9
+        _write_stamp(msg.header.stamp, k, self.sample_rate_hz)
         for name, values in self._arrays:
             values[0] = getattr(sample, name)  # array('d'): stored as a double whatever the type
         return msg
@@ -255,14 +259,12 @@ class ActuationSampleWriter:
     def __init__(self, sample_rate_hz: float) -> None:
         self.sample_rate_hz = float(sample_rate_hz)
         self.msg = actuation_sample_msg(0, self.sample_rate_hz, 0.0, 0.0, 0.0)
-        self._stamp = self.msg.header.stamp
         self._u, self._u_ff, self._dac = self.msg.control_voltage, self.msg.feedforward_voltage, self.msg.dac_voltage
 
     def __call__(self, k: int, control_voltage: float, feedforward_voltage: float,
                  dac_voltage: float) -> ActuationFrame:
         msg = self.msg
         msg.first_sample = int(k)
-        total_ns = stamp_nanoseconds(k, self.sample_rate_hz)
-        self._stamp.sec, self._stamp.nanosec = total_ns // 10**9, total_ns % 10**9
+        _write_stamp(msg.header.stamp, k, self.sample_rate_hz)
         self._u[0], self._u_ff[0], self._dac[0] = control_voltage, feedforward_voltage, dac_voltage
         return msg

@@ -28,6 +28,10 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 
+# While in lockstep the nodes drain their executor (parameter services, stage events, /clock) this
+# often (the stage at frame boundaries), and whenever the lockstep is quiet.
+DRAIN_PERIOD_S = 0.02
+
 
 class LockstepCallbackGroup(CallbackGroup):
     """The callback group of the lockstep subscriptions: never run by an executor (a

@@ -88,7 +88,7 @@ from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage, StageC
 from nanopos_plant.models.stage_file import StageDefinition, resolve_stage
 from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
-from nanopos_plant.nodes.lockstep import LockstepCallbackGroup, LockstepWait, drain
+from nanopos_plant.nodes.lockstep import DRAIN_PERIOD_S, LockstepCallbackGroup, LockstepWait, drain
 
 EVENTS = ("payload_on", "payload_off", "input_disturbance", "output_disturbance", "safe_state", "fault_clear",
           "fault_sensor_nan", "fault_sensor_stuck", "saturate")
@@ -103,7 +103,6 @@ FILE_HYSTERESIS = "file"  # hysteresis_set: the Coleman-Hodgdon parameters of th
 CAUSE_EVENT, CAUSE_WATCHDOG, CAUSE_DATA = "event", "watchdog", "data"
 MAX_BACKLOG = 200_000  # samples kept for the controllers to catch up after a watchdog trip
 LOCKSTEP_POLL_S = 0.01  # a lockstep wait this long without u_k: drain the executor, check the watchdog
-DRAIN_PERIOD_S = 0.02  # lockstep: parameter services and stage events are answered this often (frame boundaries)
 
 
 def one_line(error: BaseException) -> str:
@@ -575,6 +574,9 @@ class StageNode(NanoposNode):
     """The simulated stage (see the module docstring for topics, service and parameters)."""
 
     def __init__(self, node_name: str = "stage", mode: str = "distributed", **kwargs: Any) -> None:
+        # before anything can fail: rclpy's context clean-up calls destroy_node on a node whose
+        # __init__ raised
+        self._lockstep_wait: LockstepWait | None = None
         super().__init__(node_name, base_specs(), **kwargs)
         preset_text = str(self.get_parameter("preset").value)
         try:
@@ -617,7 +619,6 @@ class StageNode(NanoposNode):
         self.create_service(RequestStageEvent, topics.axis_topic(axis, topics.REQUEST_STAGE_EVENT),
                             self._on_event_request)
         self._lockstep_pub: Any = None
-        self._lockstep_wait: LockstepWait | None = None
         self._sources = int(values["lockstep_sources"])  # lockstep_sources, as applied
         self._inbox: dict[int, list[float]] = {}
         self._peer_k = 0  # distributed mode: the next sample the controllers will answer
@@ -1084,9 +1085,8 @@ class StageNode(NanoposNode):
         self._inbox = {k: v for k, v in self._inbox.items() if k >= self.kernel.k}
 
     def destroy_node(self) -> None:
-        wait = getattr(self, "_lockstep_wait", None)  # absent when __init__ failed (rclpy cleans up anyway)
-        if wait is not None:
-            wait.destroy()
+        if self._lockstep_wait is not None:
+            self._lockstep_wait.destroy()
             self._lockstep_wait = None
         super().destroy_node()
 

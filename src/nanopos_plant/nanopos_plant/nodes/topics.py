@@ -42,6 +42,12 @@ FRAME_DEPTH = 1000
 LOCKSTEP_DEPTH = 1000
 
 
+def is_display(topic: str) -> bool:
+    """A composed loop's live-view topic (/<axis>/display, /<axis>/display/loop_statistics): a
+    copy of other topics, published only while subscribed (recorders and viewers leave it out)."""
+    return topic.endswith(("/" + DISPLAY, "/" + DISPLAY_STATISTICS))
+
+
 def axis_topic(axis: str, name: str) -> str:
     """The absolute topic name of `name` in the namespace of `axis` (e.g. /x/measurement)."""
     axis = axis.strip("/")

@@ -243,8 +243,8 @@ class FoxgloveBridgeNode(NanoposNode):
         graph = self.get_topic_names_and_types()
         self._present = frozenset(name for name, _types in graph)
         for name, types in graph:
-            if name.endswith("/" + topics.DISPLAY_STATISTICS):
-                continue  # the composed loop's display copy of <axis>/loop_statistics: feeds that channel
+            if topics.is_display(name):
+                continue  # a composed loop's display copies: they feed the /<axis>/loop(_statistics) channels
             for type_name in types:
                 kind = _TYPE_NAMES.get(type_name)
                 if kind == "measurement" and name.endswith("/" + topics.MEASUREMENT) and "/lockstep/" not in name:
@@ -312,7 +312,7 @@ class FoxgloveBridgeNode(NanoposNode):
             if source() is not None:  # a composed loop: its decimated display, no frames at all
                 return [self._data_node.create_subscription(LoopDisplay, display_topic,
                                                             self._display_callback(prefix), _best_effort(10))]
-            present = {name for name, _types in self.get_topic_names_and_types()}
+            present = {name for name, _types in self.get_topic_names_and_types()}  # now, not at the last discovery
             expected = [key for key in FRAME_TYPES if f"{prefix}/{key}" in present or key == "measurement"]
             self._joiners[prefix] = LoopJoiner(float(self.values["display_rate_hz"]), expected)
             depth = int(self.values["frame_depth"])

@@ -44,15 +44,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from nanopos_plant.nodes import topics as nanopos_topics
 from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, NanoposNode, ParameterSpec, run_node_loop
+from nanopos_plant.nodes.topics import is_display
 from nanopos_tools.bags import BagWriter
-
-
-def is_display(topic: str) -> bool:
-    """A composed loop's live-view topic (/<axis>/display, /<axis>/display/loop_statistics)."""
-    return topic.endswith(("/" + nanopos_topics.DISPLAY, "/" + nanopos_topics.DISPLAY_STATISTICS))
-
 
 _SPECS = [
     ParameterSpec("output", "", "bag directory to create (empty: rosbag2_<date>-<time>)", read_only=True),
