@@ -47,6 +47,8 @@ class LinearControlLaw(ABC):
         self.sample_rate_hz = float(sample_rate_hz)
         self._state: NDArray[np.float64] = np.zeros(0)
         self._matrices: tuple[NDArray[np.float64], ...] | None = None
+        self._prepared: float | None = None  # prepare_step(): u_k's part from x_k and r_k
+        self._pending: list[float] | None = None  # finish_step(): y_k of the state update due
         self._rebuild()
 
     @abstractmethod
@@ -77,11 +79,13 @@ class LinearControlLaw(ABC):
     @property
     def state(self) -> NDArray[np.float64]:
         """The discrete state x_k of the law (a copy; the fused loop reads it before a frame)."""
+        self.complete_step()
         return self._state.copy()
 
     @state.setter
     def state(self, value: NDArray[np.float64]) -> None:
         """Set x_k (copied); its shape must be (n,) with n the order of `discrete_matrices()`."""
+        self._prepared, self._pending = None, None
         x = np.array(value, dtype=float)
         n = self._order
         if x.shape != (n,):
@@ -89,6 +93,9 @@ class LinearControlLaw(ABC):
         self._state = x
 
     def _rebuild(self) -> None:
+        if getattr(self, "_pending", None) is not None:
+            self.complete_step()  # the sample before the change, with the matrices it ran with
+        self._prepared = None
         sys = control.ss(self.controller_lti())
         n_inputs = 1 + len(self.measurement_channels)
         if sys.ninputs != n_inputs or sys.noutputs != 1:
@@ -105,8 +112,12 @@ class LinearControlLaw(ABC):
 
     def reset(self) -> None:
         self._state = np.zeros(self._order)
+        self._prepared, self._pending = None, None
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
+        if self._pending is not None or self._prepared is not None:
+            self.complete_step()
+            self._prepared = None
         a, b, c, d = self._discrete()
         inputs = np.empty(1 + len(self.measurement_channels))
         inputs[0] = reference.position
@@ -115,3 +126,49 @@ class LinearControlLaw(ABC):
         output = float(c[0] @ self._state + d[0] @ inputs)
         self._state = a @ self._state + b @ inputs
         return output
+
+    # -- the pipelined step (distributed lockstep: y_k comes from another process) ---------------
+    # u_k = C x_k + D [r_k, y_k] is computed in three parts so that only one multiply-add per
+    # measurement channel lies between y_k's arrival and u_k's departure: the usual "output first,
+    # state update after" of a sampled controller. The sums are grouped (C x + D_r r) + D_y y, so u_k
+    # may differ from `step`'s in the last bit.
+    def prepare_step(self, reference: ReferenceSample) -> None:
+        """Before y_k: the part of u_k that comes from the state x_k and r_k (completes a pending
+        state update first)."""
+        self.complete_step()
+        a, b, c, d = self._discrete()
+        r = float(reference.position)
+        self._prepared_inputs = np.empty(1 + len(self.measurement_channels))
+        self._prepared_inputs[0] = r
+        self._prepared = float(c[0] @ self._state + d[0, 0] * r)
+        self._prepared_gains = d[0, 1:].tolist()
+
+    @property
+    def step_prepared(self) -> bool:
+        """prepare_step() was called and finish_step() is due (a reset or rebuild drops it)."""
+        return self._prepared is not None
+
+    def finish_step(self, measurement_values: list[float]) -> float:
+        """u_k from the prepared part and y_k (one value per `measurement_channels` entry, in that
+        order); the state update it implies is due with `complete_step()`."""
+        u = self._prepared
+        if u is None:
+            raise RuntimeError(f"{type(self).__name__}.finish_step() without prepare_step() for this sample")
+        if len(measurement_values) != len(self._prepared_gains):
+            raise ValueError(f"finish_step() needs {len(self._prepared_gains)} measurement values "
+                             f"({', '.join(self.measurement_channels)}), got {len(measurement_values)}")
+        for gain, value in zip(self._prepared_gains, measurement_values, strict=False):  # lengths checked above
+            u += gain * value
+        self._prepared, self._pending = None, measurement_values
+        return u
+
+    def complete_step(self) -> None:
+        """The state update x_{k+1} = A x_k + B [r_k, y_k] of a finished step (nothing if none is due)."""
+        values = self._pending
+        if values is None:
+            return
+        inputs = self._prepared_inputs
+        inputs[1:] = values
+        a, b, _, _ = self._discrete()
+        self._state = a @ self._state + b @ inputs
+        self._pending = None

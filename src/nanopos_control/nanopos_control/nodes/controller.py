@@ -32,6 +32,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
+from nanopos_control.laws.base import LinearControlLaw
 from nanopos_msgs.msg import ActuationFrame, ReferenceFrame, StageMeasurementFrame
 from nanopos_plant.models.presets import StagePreset, get_preset, preset_names
 from nanopos_plant.models.samples import ReferenceSample, StageSample
@@ -145,6 +146,8 @@ class ControllerNode(NanoposNode):
         self._u_message = frames.ActuationSampleWriter(self.sample_rate_hz)  # u_k of the lockstep
         self._waiting: dict[int, StageSample] = {}
         self._next_k = 0
+        self._prepared_k = -1  # the sample whose u_k the law has prepared (pipelined lockstep)
+        self._prepared_channels: tuple[str, ...] = ()
         self._last: tuple[int, ActuationFrame] | None = None
         self._lockstep_pub: Any = None
         self._frame_u: list[float] = []
@@ -292,7 +295,17 @@ class ControllerNode(NanoposNode):
         self._process()
 
     def _on_measurement(self, msg: StageMeasurementFrame) -> None:
-        k = int(msg.first_sample)
+        k = msg.first_sample
+        law = self.port.law
+        if k == self._prepared_k and law.step_prepared:  # pipelined: only y_k's term of u_k is left
+            self._prepared_k = -1
+            u = law.finish_step([getattr(msg, name)[0] for name in self._prepared_channels])
+            self._lockstep_pub.publish(self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain))
+            law.complete_step()
+            self._answered(k, u)
+            self._prepare_next()
+            return
+        k = int(k)
         if self._last is not None and k == self._last[0]:
             self._lockstep_pub.publish(self._last[1])  # the stage repeated y_k: our u_k was lost
             return
@@ -318,15 +331,37 @@ class ControllerNode(NanoposNode):
                 self.apply_pending()  # frame boundary: before sample k = jN, as in the composed loop
                 self._refs.pop(k // n - 2, None)
             u = self.port.step(ref, y)
-            msg = self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain)  # reused
-            self._lockstep_pub.publish(msg)
-            self._last = (k, msg)
-            if not self._frame_u:
-                self._frame_k0 = k
-            self._frame_u.append(u)
-            self._next_k = k + 1
-            if len(self._frame_u) == n:
-                self._flush()
+            self._lockstep_pub.publish(self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain))
+            self._answered(k, u)
+        self._prepare_next()
+
+    def _answered(self, k: int, u: float) -> None:
+        """u_k went out (the writer's message is kept for a repeat of y_k)."""
+        self._last = (k, self._u_message.msg)
+        if not self._frame_u:
+            self._frame_k0 = k
+        self._frame_u.append(u)
+        self._next_k = k + 1
+        if len(self._frame_u) == self.frame_size:
+            self._flush()
+
+    def _prepare_next(self) -> None:
+        """Pipelined lockstep: an LTI law computes the part of u_k it can without y_k while the stage
+        computes y_k (LinearControlLaw.prepare_step). Not at a frame boundary: parameter changes
+        apply there, before the sample."""
+        k = self._next_k
+        if k == self._prepared_k or k % self.frame_size == 0 or k in self._waiting:
+            return
+        law = self.port.law
+        if type(self.port) is not LawPort or not isinstance(law, LinearControlLaw) \
+                or type(law).step is not LinearControlLaw.step:
+            return
+        ref = self.reference_at(k)
+        if ref is None:
+            return  # prepared when the reference frame arrives
+        law.prepare_step(ref)
+        self._prepared_channels = law.measurement_channels
+        self._prepared_k = k
 
     def _flush(self) -> None:
         if not self._frame_u:

@@ -10,11 +10,18 @@ during a sample, the downstream is driven by the clamped value for that sample.
 
 The discrete matrices are exposed by `discrete()` (state x, inputs `signal_chain.INPUTS`,
 outputs `signal_chain.OUTPUTS`) for a compiled loop that reproduces this stepping.
+
+Pipelined cycle (the distributed lockstep, where u_k comes from another process): after y_k went
+out, `prepare_advance()` does the part of `advance(u_k)` that does not depend on u_k (the input
+non-linearities, disturbances and noise draws of the sample, and y_{k+1} but for its DAC term),
+while the controller computes u_k; `advance(u_k, emit)` then hands y_{k+1} to `emit` after a DAC
+conversion and a few multiply-adds, before the exact state update. Compute the output first and
+update the state after is the usual way to cut the input-to-output latency of a sampled loop.
 """
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Protocol, runtime_checkable
 
@@ -140,6 +147,10 @@ _Y_SHUNT = OUT["shunt_voltage"]
 _Y_ADC_DISP = OUT["adc_displacement"]
 _Y_ADC_FORCE = OUT["adc_force"]
 
+# y_{k+1} as the pipelined advance predicts it: the StageSample channels, then the amplifier's
+# unsaturated output at t_k and t_{k+1} (the saturation test of advance)
+_PREDICTED = (_Y_ADC_DISP, _Y_ADC_FORCE, _Y_CHARGE, _Y_SHUNT, _Y_APPLIED, _Y_TRUE)
+
 _FILTER_SLICES = {"reconstruction": ("reconstruction",), "anti_aliasing": ("aa_displacement", "aa_force")}
 
 
@@ -190,10 +201,13 @@ class SimulatedStage:
         self._output_disturbance = output_disturbance
         self._chain = cfg.chain
         self._payload_on = cfg.payload_on
+        self.k = 0
+        self._prepared_k = -1  # prepare_advance() has done sample k's u-independent part
+        self._held_next = np.zeros(len(INPUTS))  # ... the inputs it drew (the DAC entry unused)
+        self._predicted: list[float] = []  # ... y_{k+1} and the amplifier tests without the DAC term
         self._system: AnalogSystem = build_analog_system(cfg.active_model(), cfg.chain)
         self._install(self._system, np.zeros(self._system.n_states))
         self._make_converters()
-        self.k = 0
         self._amp_saturations = 0
         self._last: StageSample | None = None
         self._last_k = -1
@@ -231,6 +245,17 @@ class SimulatedStage:
         self._inv_amp_gain = 1.0 / self._chain.amplifier.gain
         self._inv_sensor_gain = 1.0 / self._chain.sensor.gain
         self._has_force = system.model.force is not None
+        # y_{k+1} = C x_{k+1} + D v_k with x_{k+1} = [A_d B_d] [x_k; v_k] (unsaturated sample), and the
+        # amplifier test values, as rows on [x_k; v_k]: what prepare_advance/advance(emit) use
+        rows = [np.hstack([self._cd[j, :n] @ self._ab[:, :n], self._cd[j, :n] @ self._ab[:, n:] + self._cd[j, n:]])
+                for j in _PREDICTED]
+        rows.append(np.hstack([self._amp_c, self._amp_d]))  # at t_k
+        rows.append(np.hstack([self._amp_c @ self._ab[:, :n], self._amp_c @ self._ab[:, n:] + self._amp_d]))  # t_{k+1}
+        self._prediction = np.array(rows)
+        self._prediction_dac = self._prediction[:, n + IN_DAC].tolist()
+        self._prediction_work = np.zeros(n + m)
+        if self._prepared_k == self.k:
+            self._predict()  # new matrices between prepare_advance and advance: the same inputs, new rows
 
     def _make_converters(self) -> None:
         seeds = np.random.SeedSequence(self.seed).spawn(5)
@@ -253,38 +278,107 @@ class SimulatedStage:
             return self._last
         y = self._y
         np.matmul(self._cd_clamped if self._clamped else self._cd, self._xu, out=y)
-        disp = self._adc.convert(float(y[_Y_ADC_DISP])) * self._inv_sensor_gain
-        force = float(y[_Y_ADC_FORCE])
-        if self._force_adc is not None:
-            force = self._force_adc.convert(force)
-        sample = StageSample(
-            displacement=disp,
-            force_voltage=force,
-            charge=float(y[_Y_CHARGE]),
-            shunt_voltage=float(y[_Y_SHUNT]),
-            applied_voltage=float(y[_Y_APPLIED]),
-            true_displacement=float(y[_Y_TRUE]),
-        )
+        sample = self._sample(float(y[_Y_ADC_DISP]), float(y[_Y_ADC_FORCE]), float(y[_Y_CHARGE]),
+                              float(y[_Y_SHUNT]), float(y[_Y_APPLIED]), float(y[_Y_TRUE]))
         self._last, self._last_k = sample, self.k
         return sample
 
-    def advance(self, u_command: float) -> None:
-        """Apply u_k (V, u_a scale) at the DAC and integrate the stage to t_{k+1}."""
+    def _sample(self, adc_displacement: float, adc_force: float, charge: float, shunt_voltage: float,
+                applied_voltage: float, true_displacement: float) -> StageSample:
+        """The StageSample of the analog outputs: the two ADC channels converted."""
+        force = adc_force if self._force_adc is None else self._force_adc.convert(adc_force)
+        return StageSample(self._adc.convert(adc_displacement) * self._inv_sensor_gain, force, charge,
+                           shunt_voltage, applied_voltage, true_displacement)
+
+    def prepare_advance(self) -> bool:
+        """Pipelined cycle, first half: the part of `advance(u_k)` that does not depend on u_k.
+
+        Steps the input non-linearities with u_a at t_k, adds the disturbances, draws the noise of
+        the sample, and computes y_{k+1} and the amplifier test without the DAC term (all from the
+        same numbers as `advance`). Returns False and does nothing when u_a at t_k depends on the
+        DAC value (no reconstruction filter and a non-linearity on): then `advance` does it all.
+        Call it after every change meant for this sample (the stage's state is not touched; a
+        non-linearity or disturbance set in between applies from the next sample). Calling it
+        again at the same sample does nothing.
+        """
+        if self._prepared_k == self.k:
+            return True
         n = self._n
-        xu = self._xu
-        xu[n + IN_DAC] = self._dac.convert(u_command * self._inv_amp_gain)
+        nonlinear = self._nl_enabled and bool(self._nonlinearities)
+        ua_row = self._ua_row_clamped if self._clamped else self._ua_row
+        if nonlinear and ua_row[n + IN_DAC] != 0.0:
+            return False
+        self._draw_held_inputs(self._held_next, ua_row if nonlinear else None)
+        self._prepared_k = self.k
+        self._predict()
+        return True
+
+    def _draw_held_inputs(self, v: FloatArray, ua_row: FloatArray | None) -> None:
+        """Sample k's held inputs but the DAC value into v (v's DAC entry is left as it is): d_u
+        from the non-linearities (at u_a = ua_row [x_k; v], the DAC value already in xu) and the
+        input disturbance, the noise draws, the output disturbance."""
         d_u = 0.0
-        if self._nl_enabled and self._nonlinearities:
-            u_a = float(np.dot(self._ua_row_clamped if self._clamped else self._ua_row, xu))
+        if ua_row is not None:
+            u_a = float(np.dot(ua_row, self._xu))
             for nl in self._nonlinearities:
                 d_u += nl.step(u_a, self.dt)  # (2.34)–(2.36)
         if self._input_disturbance is not None:
             d_u += self._input_disturbance.value(self.k)
-        xu[n + IN_DU] = d_u
-        xu[n + IN_NW] = self._sensor_noise.next()
-        xu[n + IN_NF] = self._force_noise.next()
+        v[IN_DU] = d_u
+        v[IN_NW] = self._sensor_noise.next()
+        v[IN_NF] = self._force_noise.next()
         out_dist = self._output_disturbance
-        xu[n + IN_DW] = out_dist.value(self.k) if out_dist is not None else 0.0
+        v[IN_DW] = out_dist.value(self.k) if out_dist is not None else 0.0
+
+    def _predict(self) -> None:
+        n = self._n
+        work = self._prediction_work
+        work[:n] = self._xu[:n]
+        work[n:] = self._held_next
+        work[n + IN_CLAMP] = self._xu[n + IN_CLAMP]
+        work[n + IN_DAC] = 0.0
+        self._predicted = (self._prediction @ work).tolist()
+
+    def advance(self, u_command: float, emit: Callable[[StageSample], None] | None = None) -> None:
+        """Apply u_k (V, u_a scale) at the DAC and integrate the stage to t_{k+1}.
+
+        `emit`, if given, is called once with y_{k+1} (what `measure()` returns next): after
+        `prepare_advance()` as soon as the DAC value is known, before the state update (the
+        pipelined lockstep publishes it there); otherwise at the end."""
+        n = self._n
+        xu = self._xu
+        dac = self._dac.convert(u_command * self._inv_amp_gain)
+        prepared = self._prepared_k == self.k
+        if prepared:
+            self._prepared_k = -1
+            if emit is not None:
+                p, g = self._predicted, self._prediction_dac
+                amp_start, amp_end = p[6] + g[6] * dac, p[7] + g[7] * dac
+                lim = self._limit
+                if abs(amp_end) <= lim and abs(amp_start) <= lim:  # else the exact path below clamps
+                    sample = self._sample(p[0] + g[0] * dac, p[1] + g[1] * dac, p[2] + g[2] * dac,
+                                          p[3] + g[3] * dac, p[4] + g[4] * dac, p[5] + g[5] * dac)
+                    emit(sample)
+                    held = self._held_next
+                    xu[n + IN_DU], xu[n + IN_NW], xu[n + IN_NF], xu[n + IN_DW] = (
+                        held[IN_DU], held[IN_NW], held[IN_NF], held[IN_DW])
+                    xu[n + IN_DAC] = dac
+                    xnext = self._xnext
+                    np.matmul(self._ab, xu, out=xnext)
+                    xu[:n] = xnext
+                    self._clamped = False
+                    self.k += 1
+                    self._last, self._last_k = sample, self.k
+                    return
+            xu[n + IN_DAC] = dac
+            held = self._held_next
+            xu[n + IN_DU], xu[n + IN_NW], xu[n + IN_NF], xu[n + IN_DW] = (
+                held[IN_DU], held[IN_NW], held[IN_NF], held[IN_DW])
+        else:
+            xu[n + IN_DAC] = dac
+            nonlinear = self._nl_enabled and bool(self._nonlinearities)
+            self._draw_held_inputs(xu[n:], (self._ua_row_clamped if self._clamped else self._ua_row)
+                                   if nonlinear else None)
         xnext = self._xnext
         np.matmul(self._ab, xu, out=xnext)
         u_view = xu[n:]
@@ -300,10 +394,15 @@ class SimulatedStage:
             self._clamped = False
         xu[:n] = xnext
         self.k += 1
+        if emit is not None:
+            emit(self.measure())
 
     # -- the compiled form ------------------------------------------------------------------
     def kernel_view(self) -> StageKernelView:
         """The live state, matrices and signal-chain objects for a compiled loop (see StageKernelView)."""
+        if self._prepared_k == self.k:
+            raise RuntimeError("kernel_view() after prepare_advance(): advance() the prepared sample first "
+                               "(its noise is drawn and its non-linearities stepped)")
         measured = self._last if (self._last_k == self.k and self._last is not None) else None
         return StageKernelView(
             xu=self._xu, n_states=self._n, ab=self._ab, ab_clamped=self._ab_clamped, cd=self._cd,
@@ -433,6 +532,7 @@ class SimulatedStage:
 
         Structural settings made at run time (filters, shunt, payload) are kept.
         """
+        self._prepared_k = -1
         self._install(self._system, np.zeros(self._system.n_states))
         self._make_converters()
         for nl in self._nonlinearities:

@@ -623,6 +623,7 @@ class StageNode(NanoposNode):
         self._inbox: dict[int, list[float]] = {}
         self._peer_k = 0  # distributed mode: the next sample the controllers will answer
         self._backlog: list[tuple[int, StageSample]] = []  # y_k they have not answered (watchdog)
+        self._published_k = -1  # the pipelined advance published y_k of this sample already
         self._update_status()
         self.get_logger().info(f"stage ready: preset {self.definition.preset.name}, fs {self.sample_rate_hz:g} Hz, "
                                f"frame_size {self.frame_size}, topics /{axis}/..."
@@ -896,8 +897,11 @@ class StageNode(NanoposNode):
             total += u
         return total
 
-    def _wait_for_u(self, executor: SingleThreadedExecutor, k: int, y: StageSample, started: bool) -> float | None:
-        """Publish y_k and wait for the u_k of every source; None on a watchdog timeout.
+    def _wait_for_u(self, executor: SingleThreadedExecutor, k: int, y: StageSample, started: bool,
+                    published: bool = False) -> float | None:
+        """Publish y_k (unless `published`: the pipelined advance sent it) and wait for the u_k of
+        every source; None on a watchdog timeout. While waiting, the stage prepares its advance of
+        sample k (SimulatedStage.prepare_advance: what does not need u_k).
 
         Before the first u ever arrived, y_k is republished every 0.5 s (a controller that matched
         late missed it) and no timeout applies; afterwards `actuation_timeout_s` does. /clock is
@@ -905,8 +909,13 @@ class StageNode(NanoposNode):
         (volatile: it missed the earlier ones) learns how far the loop is and publishes the reference
         frames the controllers wait for.
         """
-        msg = self._y_message(k, y)  # reused: republished below only until the next sample
-        self._lockstep_pub.publish(msg)
+        if published:
+            msg = self._y_message.msg
+        else:
+            msg = self._y_message(k, y)  # reused: republished below only until the next sample
+            self._lockstep_pub.publish(msg)
+        if k == self.kernel.k:  # not a replay of a missed y_k
+            self.kernel.prepare_advance()  # while the controllers compute u_k
         wait = self._lockstep_wait
         assert wait is not None
         start = time.monotonic()
@@ -973,7 +982,7 @@ class StageNode(NanoposNode):
             y = guard.measure()
             u = 0.0
             if self._peer_k == k:  # the controllers are in step
-                got = self._wait_for_u(executor, k, y, started)
+                got = self._wait_for_u(executor, k, y, started, published=self._published_k == k)
                 if got is None:
                     if not context.ok():
                         break
@@ -995,7 +1004,14 @@ class StageNode(NanoposNode):
                 u_dac, u_prev = u_prev, u
             else:
                 u_dac = u
-            guard.advance(u_dac)
+            # Pipelined: y_{k+1} goes out before the stage's state update when nothing can change it
+            # in between (no frame boundary, no fault or safe state, the controllers in step, finite u)
+            if (self._peer_k == k + 1 and (k + 1) % n_frame and k + 1 < end and not guard.engaged
+                    and math.isfinite(u_dac)):
+                self.safe.follow(u_dac)  # what guard.advance does with a command it passes through
+                kernel.advance(u_dac, self._emit_measurement)
+            else:
+                guard.advance(u_dac)
             samples.append(y)
             if len(samples) == n_frame:
                 self.statistics.frame_done(n_frame, time.perf_counter() - frame_start_wall)
@@ -1006,6 +1022,14 @@ class StageNode(NanoposNode):
                 self._hold_safe_state(executor)
                 frame_start_wall = time.perf_counter()
         return 0
+
+    def _emit_measurement(self, y: StageSample) -> None:
+        """The pipelined advance's y_{k+1}: published at once when finite (else the guard's
+        sanitised reading goes out the usual way, at the top of the next sample)."""
+        if _finite(y):
+            k = self.kernel.k + 1
+            self._lockstep_pub.publish(self._y_message(k, y))
+            self._published_k = k
 
     def _end_sample(self) -> float:
         """The sample at which duration_s is reached (inf: run until stopped)."""
