@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import signal
 import sys
 import time
@@ -55,7 +56,7 @@ class FrameRecorder(Listener):
         return {c: np.concatenate([getattr(f, c) for f in ordered]) for c in MEASUREMENT_CHANNELS}
 
 
-def _run_loop(ros_session, mode: str) -> dict[str, np.ndarray]:
+def _run_loop(ros_session, mode: str) -> tuple[dict[str, np.ndarray], str]:
     recorder = FrameRecorder(ros_session.domain_id)
     try:
         process = ros_session.start_node("nanopos_bringup", "loop", *LOOP_ARGS, "-p", f"mode:={mode}")
@@ -66,20 +67,26 @@ def _run_loop(ros_session, mode: str) -> dict[str, np.ndarray]:
         assert process.process.returncode == 0, process.output()
         assert ros_session.wait_until(lambda: recorder.samples() >= N_SAMPLES, 10), (
             f"received {recorder.samples()} samples\n{process.output()}")
-        return recorder.arrays()
+        return recorder.arrays(), process.output()
     finally:
         recorder.close()
 
 
 def test_composed_and_distributed_loops_give_the_same_samples(ros_session):
-    composed = _run_loop(ros_session, "composed")
-    distributed = _run_loop(ros_session, "distributed")
+    composed, _ = _run_loop(ros_session, "composed")
+    distributed, log = _run_loop(ros_session, "distributed")
+    # the distributed run took the pipelined path for all samples but the frame boundaries' and the last
+    found = re.search(r"\((\d+) samples pipelined", log)
+    assert found and int(found.group(1)) >= N_SAMPLES - N_SAMPLES // 100 - 1, log
+    found = re.search(r"answered \d+ samples, (\d+) of them pipelined", log)
+    assert found and int(found.group(1)) >= N_SAMPLES - N_SAMPLES // 100 - 1, log
     assert len(composed["displacement"]) == len(distributed["displacement"]) == N_SAMPLES
     for channel in MEASUREMENT_CHANNELS:
         a, b = composed[channel], distributed[channel]
         scale = max(float(np.max(np.abs(a))), 1e-300)
-        # the same float operations in the same order in both modes; 1e-12 leaves room only for
-        # a reordered sum of feed-forward and feedback terms, which this loop does not have
+        # the same operations in both modes, but the distributed stage and controller regroup two
+        # sums to compute their outputs before their state updates (pipelined lockstep: y_{k+1} as
+        # (C A) x_k + (C B + D) v_k, u_k as (C x + D_r r) + D_y y): last-bit differences, no more
         assert np.max(np.abs(a - b)) <= 1e-12 * scale, channel
     # and the loop did something: the DI loop follows the 1 µm triangle within 2 ms
     assert np.max(np.abs(composed["true_displacement"])) > 0.2e-6

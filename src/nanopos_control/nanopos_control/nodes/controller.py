@@ -148,6 +148,7 @@ class ControllerNode(NanoposNode):
         self._next_k = 0
         self._prepared_k = -1  # the sample whose u_k the law has prepared (pipelined lockstep)
         self._prepared_channels: tuple[str, ...] = ()
+        self._pipelined = 0  # samples answered the pipelined way (logged when the lockstep ends)
         self._last: tuple[int, ActuationFrame] | None = None
         self._lockstep_pub: Any = None
         self._frame_u: list[float] = []
@@ -302,6 +303,7 @@ class ControllerNode(NanoposNode):
             u = law.finish_step([getattr(msg, name)[0] for name in self._prepared_channels])
             self._lockstep_pub.publish(self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain))
             law.complete_step()
+            self._pipelined += 1
             self._answered(k, u)
             self._prepare_next()
             return
@@ -403,6 +405,8 @@ class ControllerNode(NanoposNode):
                     last_drain = now
         finally:
             wait.destroy()
+            self.get_logger().info(f"lockstep: answered {self._next_k} samples, {self._pipelined} of them pipelined "
+                                   "(C x + D r ready before y_k)")
         return 0
 
     @classmethod

@@ -624,6 +624,7 @@ class StageNode(NanoposNode):
         self._peer_k = 0  # distributed mode: the next sample the controllers will answer
         self._backlog: list[tuple[int, StageSample]] = []  # y_k they have not answered (watchdog)
         self._published_k = -1  # the pipelined advance published y_k of this sample already
+        self._pipelined = 0  # samples advanced the pipelined way (counted for the log)
         self._update_status()
         self.get_logger().info(f"stage ready: preset {self.definition.preset.name}, fs {self.sample_rate_hz:g} Hz, "
                                f"frame_size {self.frame_size}, topics /{axis}/..."
@@ -977,7 +978,8 @@ class StageNode(NanoposNode):
             if k >= end:
                 self._flush(samples)
                 self.wait_for_delivery()
-                self.get_logger().info(f"duration {self._applied['duration_s']:g} s reached at sample {k}")
+                self.get_logger().info(f"duration {self._applied['duration_s']:g} s reached at sample {k} "
+                                       f"({self._pipelined} samples pipelined: y_k+1 out before the state update)")
                 return 0
             y = guard.measure()
             u = 0.0
@@ -1010,6 +1012,7 @@ class StageNode(NanoposNode):
                     and math.isfinite(u_dac)):
                 self.safe.follow(u_dac)  # what guard.advance does with a command it passes through
                 kernel.advance(u_dac, self._emit_measurement)
+                self._pipelined += 1
             else:
                 guard.advance(u_dac)
             samples.append(y)
