@@ -92,15 +92,17 @@ def test_composed_and_distributed_loops_give_the_same_samples(ros_session):
     assert np.max(np.abs(composed["true_displacement"])) > 0.2e-6
 
 
-# Seen once in four full-suite runs on a loaded 2-core machine: the stage logged nothing after the kill
-# (a Fast DDS stall, also met with bare rclpy); it passes alone every time. One rerun, same assertions.
+# The kill must come after the first u_k: until then the stage waits without a timeout (a controller
+# may still be starting; it republishes y_0 every 0.5 s). Killing it at "lockstep running" made this
+# test fail about one run in five (the stage logged nothing after the kill). One rerun is kept for
+# Fast DDS stalls on a loaded 2-core machine (also met with bare rclpy); same assertions.
 @pytest.mark.flaky(reruns=1, reruns_delay=2)
 def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_session):
     common = ("-p", "actuation_timeout_s:=0.5", "-p", "safe_ramp_rate_v_per_s:=1e6")
     stage = ros_session.start_node("nanopos_plant", "stage", *common)
     ros_session.start_node("nanopos_plant", "trajectory")
     controller = ros_session.start_node("nanopos_control", "di_controller")
-    assert stage.wait_for_output("lockstep running", 30), stage.output()
+    assert stage.wait_for_output("first u_k", 30), stage.output()
     controller.signal(signal.SIGKILL)
     assert stage.wait_for_output("safe state at sample", 20), stage.output()
     assert stage.wait_for_output("holding 0 V", 10), stage.output()
