@@ -41,7 +41,7 @@ for _pkg in sorted((ROOT / "src").iterdir()):
     if (_pkg / "setup.py").exists() and str(_pkg) not in sys.path:
         sys.path.insert(0, str(_pkg))
 
-REPEATS = 2
+REPEATS = 3
 PING_SECONDS = 5.0  # wall time of one ping-pong measurement
 WAITS = ("executor", "events", "lean")  # how a bare ping-pong process waits (see the docstring)
 LOCKSTEP_DURATION_S = 0.1  # simulated seconds of one lockstep run (10 000 samples at 100 kHz)

@@ -6,9 +6,13 @@ the controller process(es) on /<axis>/lockstep/actuation, advances the stage, an
 `frame_size` samples publishes its frame, /clock and the loop statistics, and applies pending
 parameter changes and stage events. Per sample it waits on the lockstep topic alone
 (nanopos_plant.nodes.lockstep); parameter services and stage event requests are answered every
-20 ms of wall time at a frame boundary, and whenever no u_k has come for 10 ms. In the composed
-mode the loop node (nanopos_bringup) creates this same node in its process and steps the kernel
-itself.
+20 ms of wall time at a frame boundary, and whenever no u_k has come for 10 ms. The lockstep is
+pipelined: while the controllers compute u_k the stage prepares the part of its advance that does
+not need u_k, and it publishes y_{k+1} before its state update (SimulatedStage.prepare_advance,
+advance(u, emit)); frame-boundary samples and samples with a fault or the safe state on take the
+one-call path. The lockstep starts once the controllers are matched and a /clock reader (the
+trajectory) is, or after 10 s without one. In the composed mode the loop node (nanopos_bringup)
+creates this same node in its process and steps the kernel itself.
 
 Safe state. The actuator command is ramped to 0 V at `safe_ramp_rate_v_per_s` and held there; the
 loop statistics (`safe_state`, `watchdog_trips`), /diagnostics (ERROR with the reason), the log
@@ -102,6 +106,8 @@ FILE_HYSTERESIS = "file"  # hysteresis_set: the Coleman-Hodgdon parameters of th
 # safe-state causes
 CAUSE_EVENT, CAUSE_WATCHDOG, CAUSE_DATA = "event", "watchdog", "data"
 MAX_BACKLOG = 200_000  # samples kept for the controllers to catch up after a watchdog trip
+CLOCK_READER_WAIT_S = 10.0  # distributed start: wait this long at most for a matched /clock reader
+FIRST_REPUBLISH_S = 0.05  # a lockstep wait this long: republish y_k (before the first u_k) and /clock
 LOCKSTEP_POLL_S = 0.01  # a lockstep wait this long without u_k: drain the executor, check the watchdog
 
 
@@ -904,11 +910,12 @@ class StageNode(NanoposNode):
         every source; None on a watchdog timeout. While waiting, the stage prepares its advance of
         sample k (SimulatedStage.prepare_advance: what does not need u_k).
 
-        Before the first u ever arrived, y_k is republished every 0.5 s (a controller that matched
-        late missed it) and no timeout applies; afterwards `actuation_timeout_s` does. /clock is
-        republished every 0.5 s of waiting: a trajectory node that matched the stage's /clock late
-        (volatile: it missed the earlier ones) learns how far the loop is and publishes the reference
-        frames the controllers wait for.
+        Before the first u ever arrived, y_k is republished after 50 ms and then every 0.5 s (a
+        controller that matched late missed it) and no timeout applies; afterwards
+        `actuation_timeout_s` does. /clock is republished on the same schedule: a trajectory node
+        that matched the stage's /clock late (volatile: it missed the earlier ones) learns how far
+        the loop is and publishes the reference frames the controllers wait for, well before the
+        watchdog (a healthy sample takes well under 1 ms).
         """
         if published:
             msg = self._y_message.msg
@@ -920,7 +927,7 @@ class StageNode(NanoposNode):
         wait = self._lockstep_wait
         assert wait is not None
         start = time.monotonic()
-        republish = start + 0.5
+        republish = start + FIRST_REPUBLISH_S
         context = self.context
         while context.ok():
             u = self._take_u(k)
@@ -954,6 +961,17 @@ class StageNode(NanoposNode):
         while rclpy.ok() and not self._peers_ready():
             self.frame_boundary()  # parameters a controller sets before the start apply at k = 0
             executor.spin_once(timeout_sec=0.05)
+        # A trajectory publishes its frames ahead of the stage's /clock; one whose /clock subscription
+        # is not matched yet stops at `lead_frames` and the lockstep stalls there (the watchdog trips).
+        # Wait for a matched /clock reader, for CLOCK_READER_WAIT_S at most (the reference may come
+        # from a node that does not read /clock).
+        deadline = time.monotonic() + CLOCK_READER_WAIT_S
+        while rclpy.ok() and self._clock_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            self.frame_boundary()
+            executor.spin_once(timeout_sec=0.05)
+        if self._clock_pub.get_subscription_count() == 0:
+            self.get_logger().warning(f"no /clock reader after {CLOCK_READER_WAIT_S:g} s (no trajectory node?); "
+                                      "starting the lockstep anyway")
         self.frame_boundary()
         self.get_logger().info("lockstep running")
         self._set_phase("lockstep running")
