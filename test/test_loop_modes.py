@@ -78,6 +78,7 @@ def test_composed_and_distributed_loops_give_the_same_samples(ros_session):
     # the distributed run took the pipelined path for all samples but the frame boundaries' and the last
     found = re.search(r"\((\d+) samples pipelined", log)
     assert found and int(found.group(1)) >= N_SAMPLES - N_SAMPLES // 100 - 1, log
+    assert "starting the lockstep anyway" not in log  # the stage saw the trajectory read /clock
     found = re.search(r"answered \d+ samples, (\d+) of them pipelined", log)
     assert found and int(found.group(1)) >= N_SAMPLES - N_SAMPLES // 100 - 1, log
     assert len(composed["displacement"]) == len(distributed["displacement"]) == N_SAMPLES

@@ -30,10 +30,13 @@ def _interrupt(process) -> int:
 
 
 def test_stage_and_controller_run_alone_and_exit_cleanly_on_sigint(ros_session):
-    stage = ros_session.start_node("nanopos_plant", "stage", "-p", "preset:=table_4_1")
+    stage = ros_session.start_node("nanopos_plant", "stage", "-p", "preset:=table_4_1", "-p", "reference_wait_s:=1.0")
     controller = ros_session.start_node("nanopos_control", "pi_controller")
     assert stage.wait_for_output("waiting for controllers", 30), stage.output()
     assert controller.wait_for_output("lockstep: waiting for y_k", 30), controller.output()
+    # no trajectory: after reference_wait_s the stage says so and starts (the controller then waits for r_0)
+    assert stage.wait_for_output("lockstep running", 30), stage.output()
+    assert "no node publishing /x/reference (a trajectory) is seen reading /clock" in stage.output()
     assert _graph_has(ros_session, {"/stage", "/pi_controller"})
     described = json.loads(ros_session.nanopos("param", "describe", "/stage", "--json").stdout)
     records = {r["name"]: r for r in described}

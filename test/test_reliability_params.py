@@ -30,7 +30,7 @@ NUMERIC = (ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_DOUBLE)
 # structural parameters: changing them live would make no sense (sizes, rates, wiring)
 READ_ONLY = {
     "stage": {"axis", "preset", "seed", "frame_size", "computational_delay", "wait_for_subscriptions",
-              "lockstep_sources", "scheduled_events", "sample_rate_hz", "amplifier_limit_v"},
+              "lockstep_sources", "reference_wait_s", "scheduled_events", "sample_rate_hz", "amplifier_limit_v"},
     "trajectory": {"axis", "sample_rate_hz", "frame_size"},
     "di_controller": {"axis", "sample_rate_hz", "frame_size"},
     "pi2_controller": {"axis", "sample_rate_hz", "frame_size"},

@@ -10,9 +10,9 @@ parameter changes and stage events. Per sample it waits on the lockstep topic al
 pipelined: while the controllers compute u_k the stage prepares the part of its advance that does
 not need u_k, and it publishes y_{k+1} before its state update (SimulatedStage.prepare_advance,
 advance(u, emit)); frame-boundary samples and samples with a fault or the safe state on take the
-one-call path. The lockstep starts once the controllers are matched and a /clock reader (the
-trajectory) is, or after 10 s without one. In the composed mode the loop node (nanopos_bringup)
-creates this same node in its process and steps the kernel itself.
+one-call path. The lockstep starts once the controllers are matched and the node(s) publishing the
+reference (the trajectory) are seen reading /clock, or after `reference_wait_s` without. In the composed mode
+the loop node (nanopos_bringup) creates this same node in its process and steps the kernel itself.
 
 Safe state. The actuator command is ramped to 0 V at `safe_ramp_rate_v_per_s` and held there; the
 loop statistics (`safe_state`, `watchdog_trips`), /diagnostics (ERROR with the reason), the log
@@ -58,7 +58,7 @@ Parameters:  `base_specs()` and `preset_specs()` below; `nanopos param describe 
              with units and ranges. `preset` is a thesis preset name or the path of a stage YAML
              file (nanopos_plant.models.stage_file; a hysteresis the file declares is on by
              default, `hysteresis_set: file`). preset, sample_rate_hz, frame_size, seed,
-             amplifier_limit_v, computational_delay, lockstep_sources, scheduled_events and axis
+             amplifier_limit_v, computational_delay, lockstep_sources, reference_wait_s, scheduled_events and axis
              are read-only (structural). `scheduled_events` entries are "AT_S:EVENT[:VALUE]"
              (e.g. "0.1:payload_off"): applied at the boundary of the frame that contains t = AT_S.
 No path is opened and nothing is executed from a message or service request: the stage file comes
@@ -106,7 +106,6 @@ FILE_HYSTERESIS = "file"  # hysteresis_set: the Coleman-Hodgdon parameters of th
 # safe-state causes
 CAUSE_EVENT, CAUSE_WATCHDOG, CAUSE_DATA = "event", "watchdog", "data"
 MAX_BACKLOG = 200_000  # samples kept for the controllers to catch up after a watchdog trip
-CLOCK_READER_WAIT_S = 10.0  # distributed start: wait this long at most for a matched /clock reader
 FIRST_REPUBLISH_S = 0.05  # a lockstep wait this long: republish y_k (before the first u_k) and /clock
 LOCKSTEP_POLL_S = 0.01  # a lockstep wait this long without u_k: drain the executor, check the watchdog
 
@@ -133,6 +132,9 @@ def base_specs() -> list[ParameterSpec]:
                       "many subscriptions (e.g. a recorder that must see sample 0)", "", 0, 100, read_only=True),
         ParameterSpec("actuation_timeout_s", 2.0, "distributed mode: watchdog on the wait for u_k",
                       "s", 1e-3, 600.0),
+        ParameterSpec("reference_wait_s", 10.0, "distributed mode: before the lockstep starts, wait this long "
+                      "at most for the node(s) publishing /<axis>/reference to be seen reading /clock (0 = "
+                      "do not wait)", "s", 0.0, 600.0, read_only=True),
         ParameterSpec("safe_ramp_rate_v_per_s", 1000.0, "ramp rate of the actuator command to 0 V in the "
                       "safe state (and back to the controllers' output after it)", "V/s", 1.0, 1e9),
         ParameterSpec("lockstep_sources", 1, "distributed mode: number of controller processes whose u_k "
@@ -891,6 +893,13 @@ class StageNode(NanoposNode):
         return (self.subscribers_ready() and self.count_subscribers(meas) >= 1
                 and self.count_publishers(act) >= int(self._applied["lockstep_sources"]))
 
+    def _reference_reads_clock(self) -> bool:
+        """Some node publishes /<axis>/reference, and every such node subscribes /clock (ROS graph)."""
+        publishers = {(i.node_namespace, i.node_name)
+                      for i in self.get_publishers_info_by_topic(topics.axis_topic(self.axis, topics.REFERENCE))}
+        readers = {(i.node_namespace, i.node_name) for i in self.get_subscriptions_info_by_topic(topics.CLOCK)}
+        return bool(publishers) and publishers <= readers
+
     def _take_u(self, k: int) -> float | None:
         got = self._inbox.get(k)
         sources = self._sources
@@ -961,17 +970,19 @@ class StageNode(NanoposNode):
         while rclpy.ok() and not self._peers_ready():
             self.frame_boundary()  # parameters a controller sets before the start apply at k = 0
             executor.spin_once(timeout_sec=0.05)
-        # A trajectory publishes its frames ahead of the stage's /clock; one whose /clock subscription
-        # is not matched yet stops at `lead_frames` and the lockstep stalls there (the watchdog trips).
-        # Wait for a matched /clock reader, for CLOCK_READER_WAIT_S at most (the reference may come
-        # from a node that does not read /clock).
-        deadline = time.monotonic() + CLOCK_READER_WAIT_S
-        while rclpy.ok() and self._clock_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        # A trajectory publishes its frames ahead of the stage's /clock; one that has not found the
+        # stage's /clock yet stops at `lead_frames` and the lockstep stalls there (the watchdog trips;
+        # discovery here can take 3 s). Wait until every node publishing the reference reads /clock,
+        # for reference_wait_s at most (a reference node may not read /clock).
+        wait_s = float(self._applied["reference_wait_s"])
+        deadline = time.monotonic() + wait_s
+        while rclpy.ok() and not self._reference_reads_clock() and time.monotonic() < deadline:
             self.frame_boundary()
             executor.spin_once(timeout_sec=0.05)
-        if self._clock_pub.get_subscription_count() == 0:
-            self.get_logger().warning(f"no /clock reader after {CLOCK_READER_WAIT_S:g} s (no trajectory node?); "
-                                      "starting the lockstep anyway")
+        if wait_s > 0 and not self._reference_reads_clock():
+            self.get_logger().warning(
+                f"after reference_wait_s = {wait_s:g} s no node publishing {topics.axis_topic(axis, topics.REFERENCE)} "
+                "(a trajectory) is seen reading /clock; starting the lockstep anyway")
         self.frame_boundary()
         self.get_logger().info("lockstep running")
         self._set_phase("lockstep running")
