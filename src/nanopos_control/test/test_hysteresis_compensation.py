@@ -142,3 +142,17 @@ def test_creep_compensation_law_inverts_the_stage_creep() -> None:
         w.append(gain * (u + creep.step(u, 1 / fs)))
     # Tustin inverse vs exact-ZOH creep: mismatch O((dt/τ)²) of the 5 % creep, settled after 4 s
     assert np.max(np.abs(np.array(w[10:]) - 1e-6)) < 2e-9
+
+
+def test_estimate_variances_start_at_the_initial_covariance_in_si_and_shrink_with_data() -> None:
+    p = HysteresisCompensationParams.from_hysteresis(table_2_1_params("2.5um_5hz"))
+    law = HysteresisCompensation(p, FS)
+    start = law.estimate_variances()
+    # P(0) = p_0 I on θ/θ(0) (µm units): var = p_0 θ(0)² in SI (D.3); P_K(0) likewise on K/K(0)
+    assert start["alpha"] == pytest.approx(p.initial_covariance * p.initial_alpha**2, rel=1e-12)
+    assert start["beta"] == pytest.approx(p.initial_covariance * p.initial_beta**2, rel=1e-12)
+    assert start["gamma"] == pytest.approx(p.initial_covariance * p.initial_gamma**2, rel=1e-12)
+    assert start["gain"] == pytest.approx(p.gain_initial_covariance * p.initial_gain**2, rel=1e-12)
+    _run(law, 0.6)  # three periods of the 5 Hz sinusoid: every parameter excited
+    after = law.estimate_variances()
+    assert all(0 < after[name] < start[name] for name in ("alpha", "beta", "gamma")), (start, after)

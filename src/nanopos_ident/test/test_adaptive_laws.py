@@ -169,3 +169,22 @@ def test_params_validation_names_the_field(make: object, field: str) -> None:
     with pytest.raises(ValueError, match=field):
         obj = make()  # type: ignore[operator]
         obj.validated()
+
+
+
+@pytest.mark.parametrize("make", [lambda: ModifiedLeastSquares(_rls_params(), FS),
+                                  lambda: IntegralAdaptiveLaw(_ial_params(), FS)])
+def test_restart_inputs_keeps_theta_and_skips_one_integration_step(
+        make: Any, prbs_signals: tuple[np.ndarray, np.ndarray]) -> None:
+    """After the pre-filters restart, the law must not integrate across the jump: the next update
+    only stores its inputs (as the first of a record does); θ̂ is kept, and it moves on after."""
+    z, phi = prbs_signals
+    restarted, continued = make(), make()
+    for k in range(1000):
+        last = restarted.update(phi[k], z[k])
+        continued.update(phi[k], z[k])
+    restarted.restart_inputs()
+    held = restarted.update(phi[1000], z[1000])
+    np.testing.assert_array_equal(held, last)  # no step from sample 999 to 1000
+    assert not np.array_equal(continued.update(phi[1000], z[1000]), last)  # the normal law did step
+    assert not np.array_equal(restarted.update(phi[1001], z[1001]), held)  # and the restarted one steps again

@@ -337,6 +337,18 @@ class HysteresisCompensation:
             "rejected_updates": float(self._rejected),
         }
 
+    def estimate_variances(self) -> dict[str, float]:
+        """Variances of α̂ (1/V²), β̂ (m²/V²), γ̂ (m²/V⁴) and K̂ (m²/V²): the diagonals of the RLS
+        covariances P and P_K, which live in the scaled µm-based units, scaled back to SI."""
+        var = self._cov.diagonal() * self._theta_scale**2  # var of θ̂ in µm-based units
+        per_um2 = 1.0 / _UM**2  # (m/µm)²
+        return {
+            "alpha": float(var[0]),
+            "beta": float(var[1]) * per_um2,
+            "gamma": float(var[2]) * per_um2,
+            "gain": float(self._gain_cov * (self._gain_scale / _UM) ** 2),  # K̂ = K_s·scale/1e6 (m/V)
+        }
+
     def estimated_hysteresis(self) -> ColemanHodgdonParams:
         """The current θ̂ as Coleman–Hodgdon parameters (validated), K̂ as linear gain."""
         est = self.estimates()

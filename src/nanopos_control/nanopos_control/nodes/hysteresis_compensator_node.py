@@ -113,19 +113,6 @@ class _RecordingPort(LawPort):
         return float(u)
 
 
-def _covariance_si(law: HysteresisCompensation) -> tuple[float, float, float, float]:
-    """Variances of α̂ (1/V²), β̂ (m²/V²), γ̂ (m²/V⁴) and K̂ (m²/V²) from the kernel's RLS.
-
-    The kernel runs its RLS on θ̂/θ̂(0) with β, γ, K in µm units (see its module docstring) and
-    offers no public covariance, so this reads its P and P_K and scales them back to SI.
-    """
-    scale = law._theta_scale  # θ̂(0) in (1/V, µm/V, µm/V²)
-    var = law._cov.diagonal() * scale**2  # var of θ̂ in µm-based units
-    um2 = 1e-12  # (m/µm)²
-    gain_var = law._gain_cov * (law._gain_scale * 1e-6) ** 2  # K̂ = K_s·scale/1e6 (m/V)
-    return float(var[0]), float(var[1]) * um2, float(var[2]) * um2, float(gain_var)
-
-
 class HysteresisCompensatorNode(ControllerNode):
     """Feed-forward hysteresis compensation (see the module docstring)."""
 
@@ -162,7 +149,8 @@ class HysteresisCompensatorNode(ControllerNode):
         if new_rejections:
             status, message = STATUS_WARN, (f"{int(rejected)} theta updates rejected so far: they break the "
                                             "conditions of §2.2.1; the last valid set is kept")
-        cov_si = [*_covariance_si(law), math.nan]
+        variances = law.estimate_variances()
+        cov_si = [variances["alpha"], variances["beta"], variances["gamma"], variances["gain"], math.nan]
         msg = ParameterEstimates(sample=int(k_end), method="hysteresis_rls", names=list(ESTIMATE_NAMES),
                                  units=list(ESTIMATE_UNITS),
                                  status=ParameterEstimates.STATUS_WARN if new_rejections else

@@ -284,6 +284,12 @@ class RecursiveEstimator(ABC):
         lower, upper = (self._params.bounds or UNBOUNDED).arrays()
         self._lower, self._upper = lower, upper
 
+    def restart_inputs(self) -> None:
+        """Forget the previous sample's inputs (θ̂ and P are kept): the next `update` only stores
+        its inputs, as at the start of a record (after the regressor's pre-filters restarted, the
+        law must not integrate across the jump)."""
+        self._has_prev = False
+
     def reset(self, theta0: ArrayLike | None = None) -> None:
         """Restart from θ₀ (the params' theta0 when None) with the initial covariance/gain."""
         self._configure()

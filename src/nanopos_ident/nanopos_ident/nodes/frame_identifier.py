@@ -309,9 +309,7 @@ class FrameIdentifier:
         law = self._law
         if law is None:
             return
-        # The law integrates from the previous sample's inputs to this one's; after a restart there
-        # is no previous sample (as at the start of a record).
-        law._has_prev = False
+        law.restart_inputs()  # no integration across the filters' restart
         if isinstance(law, (ContinuousEKF, HybridEKF)):
             law.state[0:2] = law.params.x0  # x̂ of the (filtered) model restarts with the filters (§5.4.3)
 
