@@ -63,18 +63,27 @@ def test_stamps_are_k_over_fs_exactly():
     assert frames.clock_message(50, 40e3).clock.nanosec == 1_250_000
 
 
+def _wire(msg):
+    """The message as a reader gets it (serialised and read back). Raw CDR bytes are not compared:
+    the alignment padding before the float64 arrays is left uninitialised by the serialiser (seen:
+    4 bytes differing between two serialisations of equal messages in one full-suite run)."""
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
 def test_sample_writers_reuse_one_message_and_equal_the_constructed_ones():
-    """The lockstep's in-place writers give the bytes of the constructor helpers, sample after sample."""
+    """The lockstep's in-place writers give the messages of the constructor helpers, sample after sample."""
     y_writer = frames.MeasurementSampleWriter(100e3)
     u_writer = frames.ActuationSampleWriter(100e3)
     for k in (0, 7, 123_456_789):
         sample = StageSample(1e-9 * k, -0.5, 2e-7, 0.25, 3.0 + k, 1.5e-9)
         msg = y_writer(k, sample)
         assert msg is y_writer.msg
-        assert serialize_message(msg) == serialize_message(frames.measurement_sample_msg(k, 100e3, sample))
+        expected = frames.measurement_sample_msg(k, 100e3, sample)
+        assert msg == expected and _wire(msg) == _wire(expected)
+        assert len(serialize_message(msg)) == len(serialize_message(expected))
         u = u_writer(k, 1.0 / 3.0, 0.0, 1.0 / 60.0)
-        assert serialize_message(u) == serialize_message(frames.actuation_sample_msg(k, 100e3, 1.0 / 3.0, 0.0,
-                                                                                     1.0 / 60.0))
+        expected_u = frames.actuation_sample_msg(k, 100e3, 1.0 / 3.0, 0.0, 1.0 / 60.0)
+        assert u == expected_u and _wire(u) == _wire(expected_u)
     assert y_writer(1, StageSample(0, 0, 0, 0, 1, 0)).applied_voltage[0] == 1.0  # ints stored as doubles
 
 
