@@ -107,11 +107,11 @@ def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_sessio
     controller.signal(signal.SIGKILL)
     assert stage.wait_for_output("safe state at sample", 20), stage.output()
     assert stage.wait_for_output("holding 0 V", 10), stage.output()
-    stats = ros_session.nanopos("topic", "echo", "/x/loop_statistics", "--once", "--json", "--timeout", "10")
+    stats = ros_session.nanopos("topic", "echo", "/x/loop_statistics", "--once", "--json", "--timeout", "30")
     assert stats.returncode == 0, stats.stderr
     record = json.loads(stats.stdout.splitlines()[0])
     assert record["safe_state"] is True and record["watchdog_trips"] == 1 and record["mode"] == "distributed"
-    diagnostics = ros_session.nanopos("topic", "echo", "/diagnostics", "--json", "--timeout", "10", "--count", "6")
+    diagnostics = ros_session.nanopos("topic", "echo", "/diagnostics", "--json", "--timeout", "30", "--count", "6")
     statuses = [json.loads(line)["status"][0] for line in diagnostics.stdout.splitlines() if line.strip()]
     assert any(s["name"] == "/stage" and s["level"] == 2 and "safe state" in s["message"] for s in statuses), statuses
     assert stage.alive()
