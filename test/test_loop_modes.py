@@ -115,7 +115,8 @@ def test_killed_controller_trips_the_stage_watchdog_into_a_safe_state(ros_sessio
     statuses = [json.loads(line)["status"][0] for line in diagnostics.stdout.splitlines() if line.strip()]
     assert any(s["name"] == "/stage" and s["level"] == 2 and "safe state" in s["message"] for s in statuses), statuses
     assert stage.alive()
-    assert stage.stop() == 0
+    code = stage.stop()
+    assert code == 0, stage.output()
 
 
 def test_lockstep_nodes_answer_services_and_exit_promptly_on_a_signal(ros_session):

@@ -57,7 +57,8 @@ class RosProcess:
             start_new_session=True)
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:  # after stop() the file is closed but still there
+            self._log.flush()
         return Path(self._log.name).read_text(errors="replace")
 
     def alive(self) -> bool:

@@ -261,6 +261,7 @@ def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, Any], int],
     `executor_factory` picks the executor (the recorder uses rclpy's EventsExecutor)."""
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
+    executor = None
     code = 0
     try:
         node = factory()
@@ -277,6 +278,11 @@ def run_node_loop(factory: Callable[[], Any], body: Callable[[Any, Any], int],
             raise
         # SIGINT/SIGTERM shut the context down while the body was publishing: a clean stop
     finally:
+        # The executor first: a wait it left suspended (drain's wait_for_ready_callbacks) holds the
+        # node's entities in use; destroying the node under it crashed the stage now and then on
+        # SIGINT (SIGSEGV in Publisher.destroy).
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
