@@ -106,6 +106,7 @@ class LinearControlLaw(ABC):
             )
         self._continuous = sys
         self._matrices = None
+        self._prepared_inputs = np.empty(n_inputs)  # [r_k, y_k] of the pipelined step
         self._order = int(sys.nstates)  # c2d keeps the order (ZOH and Tustin alike)
         if self._state.shape != (self._order,):
             self._state = np.zeros(self._order)
@@ -138,7 +139,6 @@ class LinearControlLaw(ABC):
         self.complete_step()
         a, b, c, d = self._discrete()
         r = float(reference.position)
-        self._prepared_inputs = np.empty(1 + len(self.measurement_channels))
         self._prepared_inputs[0] = r
         self._prepared = float(c[0] @ self._state + d[0, 0] * r)
         self._prepared_gains = d[0, 1:].tolist()

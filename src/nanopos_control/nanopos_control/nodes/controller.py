@@ -147,7 +147,9 @@ class ControllerNode(NanoposNode):
         self._waiting: dict[int, StageSample] = {}
         self._next_k = 0
         self._prepared_k = -1  # the sample whose u_k the law has prepared (pipelined lockstep)
-        self._prepared_channels: tuple[str, ...] = ()
+        self._prepared_law: LinearControlLaw | None = None  # ... that law
+        self._pipeline_key: tuple[Any, Any] | None = None  # (port, law) _pipeline_law was found for
+        self._pipeline_law: LinearControlLaw | None = None  # the port's LTI law, None: no pipelining
         self._pipelined = 0  # samples answered the pipelined way (logged when the lockstep ends)
         self._last: tuple[int, ActuationFrame] | None = None
         self._lockstep_pub: Any = None
@@ -297,14 +299,13 @@ class ControllerNode(NanoposNode):
 
     def _on_measurement(self, msg: StageMeasurementFrame) -> None:
         k = msg.first_sample
-        law = self.port.law
-        if k == self._prepared_k and law.step_prepared:  # pipelined: only y_k's term of u_k is left
+        law = self._prepared_law
+        if k == self._prepared_k and law is not None and law.step_prepared:  # pipelined: y_k's term left
             self._prepared_k = -1
-            u = law.finish_step([getattr(msg, name)[0] for name in self._prepared_channels])
-            self._lockstep_pub.publish(self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain))
+            u = law.finish_step([getattr(msg, name)[0] for name in law.measurement_channels])
+            self._answer(k, u)
             law.complete_step()
             self._pipelined += 1
-            self._answered(k, u)
             self._prepare_next()
             return
         k = int(k)
@@ -332,14 +333,14 @@ class ControllerNode(NanoposNode):
                 self._flush()
                 self.apply_pending()  # frame boundary: before sample k = jN, as in the composed loop
                 self._refs.pop(k // n - 2, None)
-            u = self.port.step(ref, y)
-            self._lockstep_pub.publish(self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain))
-            self._answered(k, u)
+            self._answer(k, self.port.step(ref, y))
         self._prepare_next()
 
-    def _answered(self, k: int, u: float) -> None:
-        """u_k went out (the writer's message is kept for a repeat of y_k)."""
-        self._last = (k, self._u_message.msg)
+    def _answer(self, k: int, u: float) -> None:
+        """Publish u_k, then the bookkeeping (the writer's message is kept for a repeat of y_k)."""
+        msg = self._u_message(k, u, u if self._feedforward else 0.0, u / self._dac_gain)
+        self._lockstep_pub.publish(msg)
+        self._last = (k, msg)
         if not self._frame_u:
             self._frame_k0 = k
         self._frame_u.append(u)
@@ -354,16 +355,18 @@ class ControllerNode(NanoposNode):
         k = self._next_k
         if k == self._prepared_k or k % self.frame_size == 0 or k in self._waiting:
             return
-        law = self.port.law
-        if type(self.port) is not LawPort or not isinstance(law, LinearControlLaw) \
-                or type(law).step is not LinearControlLaw.step:
-            return
-        ref = self.reference_at(k)
+        port = self.port
+        if self._pipeline_key != (port, port.law):  # a new law or port (parameter change): look again
+            law = port.law
+            linear = (type(port) is LawPort and isinstance(law, LinearControlLaw)
+                      and type(law).step is LinearControlLaw.step)  # what the port steps is the base step
+            self._pipeline_key, self._pipeline_law = (port, law), law if linear else None
+        law = self._pipeline_law
+        ref = self.reference_at(k) if law is not None else None
         if ref is None:
-            return  # prepared when the reference frame arrives
+            return  # no LTI law, or r_k not here yet (prepared when the reference frame arrives)
         law.prepare_step(ref)
-        self._prepared_channels = law.measurement_channels
-        self._prepared_k = k
+        self._prepared_law, self._prepared_k = law, k
 
     def _flush(self) -> None:
         if not self._frame_u:

@@ -150,6 +150,9 @@ _Y_ADC_FORCE = OUT["adc_force"]
 # y_{k+1} as the pipelined advance predicts it: the StageSample channels, then the amplifier's
 # unsaturated output at t_k and t_{k+1} (the saturation test of advance)
 _PREDICTED = (_Y_ADC_DISP, _Y_ADC_FORCE, _Y_CHARGE, _Y_SHUNT, _Y_APPLIED, _Y_TRUE)
+_P_AMP_START, _P_AMP_END = len(_PREDICTED), len(_PREDICTED) + 1
+_HELD_PREPARED = slice(IN_DU, IN_DW + 1)  # the held inputs prepare_advance draws (d_u, n_y, n_f, d_w)
+assert (IN_DU, IN_NW, IN_NF, IN_DW) == tuple(range(IN_DU, IN_DW + 1))
 
 _FILTER_SLICES = {"reconstruction": ("reconstruction",), "anti_aliasing": ("aa_displacement", "aa_force")}
 
@@ -348,32 +351,19 @@ class SimulatedStage:
         n = self._n
         xu = self._xu
         dac = self._dac.convert(u_command * self._inv_amp_gain)
-        prepared = self._prepared_k == self.k
-        if prepared:
+        early: StageSample | None = None  # y_{k+1} handed out before the state update
+        if self._prepared_k == self.k:
             self._prepared_k = -1
             if emit is not None:
                 p, g = self._predicted, self._prediction_dac
-                amp_start, amp_end = p[6] + g[6] * dac, p[7] + g[7] * dac
-                lim = self._limit
-                if abs(amp_end) <= lim and abs(amp_start) <= lim:  # else the exact path below clamps
-                    sample = self._sample(p[0] + g[0] * dac, p[1] + g[1] * dac, p[2] + g[2] * dac,
-                                          p[3] + g[3] * dac, p[4] + g[4] * dac, p[5] + g[5] * dac)
-                    emit(sample)
-                    held = self._held_next
-                    xu[n + IN_DU], xu[n + IN_NW], xu[n + IN_NF], xu[n + IN_DW] = (
-                        held[IN_DU], held[IN_NW], held[IN_NF], held[IN_DW])
-                    xu[n + IN_DAC] = dac
-                    xnext = self._xnext
-                    np.matmul(self._ab, xu, out=xnext)
-                    xu[:n] = xnext
-                    self._clamped = False
-                    self.k += 1
-                    self._last, self._last_k = sample, self.k
-                    return
+                amp_start = p[_P_AMP_START] + g[_P_AMP_START] * dac
+                amp_end = p[_P_AMP_END] + g[_P_AMP_END] * dac
+                if abs(amp_end) <= self._limit and abs(amp_start) <= self._limit:
+                    early = self._sample(p[0] + g[0] * dac, p[1] + g[1] * dac, p[2] + g[2] * dac,
+                                         p[3] + g[3] * dac, p[4] + g[4] * dac, p[5] + g[5] * dac)
+                    emit(early)  # else the exact path below clamps, then emits
+            xu[n + _HELD_PREPARED.start:n + _HELD_PREPARED.stop] = self._held_next[_HELD_PREPARED]
             xu[n + IN_DAC] = dac
-            held = self._held_next
-            xu[n + IN_DU], xu[n + IN_NW], xu[n + IN_NF], xu[n + IN_DW] = (
-                held[IN_DU], held[IN_NW], held[IN_NF], held[IN_DW])
         else:
             xu[n + IN_DAC] = dac
             nonlinear = self._nl_enabled and bool(self._nonlinearities)
@@ -381,6 +371,12 @@ class SimulatedStage:
                                    if nonlinear else None)
         xnext = self._xnext
         np.matmul(self._ab, xu, out=xnext)
+        if early is not None:  # the prediction found the amplifier in range: the unsaturated sample
+            xu[:n] = xnext
+            self._clamped = False
+            self.k += 1
+            self._last, self._last_k = early, self.k
+            return
         u_view = xu[n:]
         amp_start = float(np.dot(self._amp_c, xu[:n]) + np.dot(self._amp_d, u_view))
         amp_end = float(np.dot(self._amp_c, xnext) + np.dot(self._amp_d, u_view))

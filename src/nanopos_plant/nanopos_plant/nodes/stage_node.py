@@ -471,7 +471,10 @@ class GuardedStage:
         self._measured = (k, y)
         return y
 
-    def advance(self, u_command: float) -> None:
+    def advance(self, u_command: float, emit: Callable[[StageSample], None] | None = None) -> None:
+        """u_k through the command path to the DAC. `emit` (pipelined lockstep): hand y_{k+1} out
+        before the state update (SimulatedStage.advance) when nothing is on that `measure` would
+        change; otherwise it is not called and y_{k+1} goes through `measure` as usual."""
         u = u_command
         if not math.isfinite(u):
             self.reject(f"non-finite actuation u_k at sample {self.kernel.k}")
@@ -482,7 +485,7 @@ class GuardedStage:
             self.limited_samples += 1
         u = self.safe.command(u)
         self._commands.append(u)
-        self.kernel.advance(u)
+        self.kernel.advance(u, None if self.engaged else emit)
 
     def take_commands(self) -> list[float]:
         """The commands given to the DAC since the last call (u_a scale, V)."""
@@ -632,7 +635,7 @@ class StageNode(NanoposNode):
         self._peer_k = 0  # distributed mode: the next sample the controllers will answer
         self._backlog: list[tuple[int, StageSample]] = []  # y_k they have not answered (watchdog)
         self._published_k = -1  # the pipelined advance published y_k of this sample already
-        self._pipelined = 0  # samples advanced the pipelined way (counted for the log)
+        self._pipelined = 0  # y_k+1 published from the advance (pipelined; counted for the log)
         self._update_status()
         self.get_logger().info(f"stage ready: preset {self.definition.preset.name}, fs {self.sample_rate_hz:g} Hz, "
                                f"frame_size {self.frame_size}, topics /{axis}/..."
@@ -893,6 +896,14 @@ class StageNode(NanoposNode):
         return (self.subscribers_ready() and self.count_subscribers(meas) >= 1
                 and self.count_publishers(act) >= int(self._applied["lockstep_sources"]))
 
+    def _spin_until(self, executor: SingleThreadedExecutor, ready: Callable[[], bool],
+                    deadline: float = math.inf) -> None:
+        """Before the lockstep: serve the executor until `ready()` or the monotonic `deadline`;
+        parameters a controller sets meanwhile apply at k = 0."""
+        while rclpy.ok() and not ready() and time.monotonic() < deadline:
+            self.frame_boundary()
+            executor.spin_once(timeout_sec=0.05)
+
     def _reference_reads_clock(self) -> bool:
         """Some node publishes /<axis>/reference, and every such node subscribes /clock (ROS graph)."""
         publishers = {(i.node_namespace, i.node_name)
@@ -967,18 +978,13 @@ class StageNode(NanoposNode):
         self._y_message = frames.MeasurementSampleWriter(self.sample_rate_hz)
         self._set_phase("waiting for the controller process(es) on the lockstep topics")
         self.get_logger().info("waiting for controllers on " + topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION))
-        while rclpy.ok() and not self._peers_ready():
-            self.frame_boundary()  # parameters a controller sets before the start apply at k = 0
-            executor.spin_once(timeout_sec=0.05)
+        self._spin_until(executor, self._peers_ready)
         # A trajectory publishes its frames ahead of the stage's /clock; one that has not found the
         # stage's /clock yet stops at `lead_frames` and the lockstep stalls there (the watchdog trips;
         # discovery here can take 3 s). Wait until every node publishing the reference reads /clock,
         # for reference_wait_s at most (a reference node may not read /clock).
         wait_s = float(self._applied["reference_wait_s"])
-        deadline = time.monotonic() + wait_s
-        while rclpy.ok() and not self._reference_reads_clock() and time.monotonic() < deadline:
-            self.frame_boundary()
-            executor.spin_once(timeout_sec=0.05)
+        self._spin_until(executor, self._reference_reads_clock, time.monotonic() + wait_s)
         if wait_s > 0 and not self._reference_reads_clock():
             self.get_logger().warning(
                 f"after reference_wait_s = {wait_s:g} s no node publishing {topics.axis_topic(axis, topics.REFERENCE)} "
@@ -1008,7 +1014,7 @@ class StageNode(NanoposNode):
                 self._flush(samples)
                 self.wait_for_delivery()
                 self.get_logger().info(f"duration {self._applied['duration_s']:g} s reached at sample {k} "
-                                       f"({self._pipelined} samples pipelined: y_k+1 out before the state update)")
+                                       f"({self._pipelined} samples pipelined: y_k+1 published from the advance)")
                 return 0
             y = guard.measure()
             u = 0.0
@@ -1035,15 +1041,11 @@ class StageNode(NanoposNode):
                 u_dac, u_prev = u_prev, u
             else:
                 u_dac = u
-            # Pipelined: y_{k+1} goes out before the stage's state update when nothing can change it
-            # in between (no frame boundary, no fault or safe state, the controllers in step, finite u)
-            if (self._peer_k == k + 1 and (k + 1) % n_frame and k + 1 < end and not guard.engaged
-                    and math.isfinite(u_dac)):
-                self.safe.follow(u_dac)  # what guard.advance does with a command it passes through
-                kernel.advance(u_dac, self._emit_measurement)
-                self._pipelined += 1
-            else:
-                guard.advance(u_dac)
+            # Pipelined: y_{k+1} goes out before the stage's state update, unless a frame boundary
+            # (events, parameters) comes first or the controllers are not in step (the guard adds:
+            # no fault, limit or safe state)
+            pipelined = self._peer_k == k + 1 and (k + 1) % n_frame and k + 1 < end
+            guard.advance(u_dac, self._emit_measurement if pipelined else None)
             samples.append(y)
             if len(samples) == n_frame:
                 self.statistics.frame_done(n_frame, time.perf_counter() - frame_start_wall)
@@ -1062,6 +1064,7 @@ class StageNode(NanoposNode):
             k = self.kernel.k + 1
             self._lockstep_pub.publish(self._y_message(k, y))
             self._published_k = k
+            self._pipelined += 1
 
     def _end_sample(self) -> float:
         """The sample at which duration_s is reached (inf: run until stopped)."""
