@@ -10,10 +10,11 @@ included), started the `ros2 run` way (lib/<pkg>/<exe>), a SIGINT is sent at sev
 Each must exit within 2 s with code 0 and no traceback. The moments before `handlers`: a SIGINT at
 random moments between exec and the handlers (test_first_sigint_in_the_first_moments_after_exec_...):
 from the executable's first statement on (it blocks SIGINT/SIGTERM until the handlers unblock them)
-the same holds; before it, in Python's own start-up (median ~150 ms after exec on this machine under
-load, see nanopos_plant.nodes.startup), the process ends as Python does (killed by the signal, or
-"Fatal Python error: init_import_site", exit 1) or, now and then, Python prints the KeyboardInterrupt
-and goes on (the SIGINT lost): counted and printed, not claimed clean.
+the same holds, and where GNU env can block signals the #! line blocks them before Python starts
+(nanopos_plant.nodes.executables.shebang), so only env's own first instant is left: a SIGINT then
+kills the process with no output (counted as "killed"). With the plain #! line, Python's own start-up
+ends the process as Python does (killed, "Fatal Python error: init_import_site", exit 1) or, now and
+then, prints the KeyboardInterrupt and goes on (the SIGINT lost): counted and printed, not claimed clean.
 `python test/test_sigint.py [RUNS]` measures exec -> blocked and exec -> handlers.
 Seen before: the recorder ignored a SIGINT during its start-up and recorded on until a second one;
 a SIGINT during imports printed a KeyboardInterrupt traceback; one during the recorder's
@@ -234,6 +235,10 @@ def _pythons_own(moment: FirstMoment, exe: Path) -> str | None:
     output = moment.output.strip()
     if moment.returncode == -signal.SIGINT and not output:
         return "killed"
+    if _env_blocks(exe):
+        # `env --block-signal` blocked SIGINT before Python started: only env's own first instant
+        # (killed, above) is before the mask; anything else is the gap under test
+        return None
     if "KeyboardInterrupt" not in output:
         return None
     frames = re.findall(r'^\s*File "([^"]+)", line (-?\d+)', output, re.M)
@@ -252,12 +257,20 @@ def _pythons_own(moment: FirstMoment, exe: Path) -> str | None:
     return None
 
 
+def _env_blocks(exe: Path) -> bool:
+    """The executable's #! line blocks SIGINT/SIGTERM before Python starts (executables.shebang)."""
+    from nanopos_plant.nodes.executables import BLOCK_SIGNALS
+
+    return BLOCK_SIGNALS in exe.read_text().partition("\n")[0]
+
+
 def test_every_node_executable_is_the_generated_minimal_script():
     # What the first-moments test relies on, for all of them: lib/<pkg>/<exe> for every
     # nodes/<exe>_node.py, with the venv's Python in the #! line and the text of
     # startup.executable_script (no console-script entry-point lookup); a stale install fails here.
     import sys
 
+    from nanopos_plant.nodes.executables import interpreter, shebang
     from nanopos_plant.nodes.startup import executable_script
 
     expected = {}
@@ -269,7 +282,8 @@ def test_every_node_executable_is_the_generated_minimal_script():
     for (package, name), module in expected.items():
         text = (ROOT / "install" / package / "lib" / package / name).read_text()
         header, _, body = text.partition("\n")
-        assert Path(header.removeprefix("#!")).resolve() == Path(sys.executable).resolve(), (name, header)
+        assert Path(interpreter(header)).resolve() == Path(sys.executable).resolve(), (name, header)
+        assert header == shebang(f"#!{interpreter(header)}\n").rstrip("\n"), (name, header)
         assert body == executable_script(module), f"{package}/{name} is not the generated script: run `make setup`"
 
 

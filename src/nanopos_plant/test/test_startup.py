@@ -46,3 +46,25 @@ def test_a_signal_in_a_deferred_block_is_raised_when_it_ends():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == str(["block finished", "KeyboardInterrupt after the block", "closing went on"])
+
+
+def test_node_executables_block_signals_from_before_python_starts_where_env_can():
+    # issue 20 item 10: GNU env's --block-signal puts SIGINT/SIGTERM in the mask before exec'ing
+    # Python, so Python's own start-up is covered too; the plain #! line where env cannot do it
+    import subprocess
+    import sys
+
+    from nanopos_plant.nodes.executables import env_blocks_signals, interpreter, shebang
+
+    plain = f"#!{sys.executable}\n"
+    assert shebang(plain, env_ok=False) == plain
+    assert shebang("#!/usr/bin/python3 -E\n", env_ok=True) == "#!/usr/bin/python3 -E\n"  # options: env -S would split
+    line = shebang(plain, env_ok=True)
+    assert line == f"#!/usr/bin/env -S --block-signal=INT,TERM {sys.executable}\n"
+    assert interpreter(line.rstrip("\n")) == interpreter(plain.rstrip("\n")) == sys.executable
+    if env_blocks_signals():  # this machine's env: the mask the Python under it starts with
+        probe = "import signal; print(sorted(int(s) for s in signal.pthread_sigmask(signal.SIG_BLOCK, [])))"
+        out = subprocess.run(["/usr/bin/env", "--block-signal=INT,TERM", sys.executable, "-c", probe],
+                             capture_output=True, text=True, check=True).stdout
+        assert out.strip() == "[2, 15]"
+    assert not env_blocks_signals("/nonexistent/env")

@@ -36,3 +36,32 @@ def test_the_half_built_future_message_is_dropped_only_after_a_signal(state, pri
     assert result.returncode == 0 and "done" in result.stdout, result.stderr
     assert ("Traceback" in result.stderr) is printed, result.stderr
     gc.collect()
+
+
+SHUT_DOWN_CONTEXT = """
+import gc, sys
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from nanopos_plant.nodes import startup
+sys.unraisablehook = startup._unraisable
+if sys.argv[1] == "signalled":
+    startup._received.append(2)
+rclpy.init()
+rclpy.shutdown()  # what rclpy's own SIGINT handler does to the context
+try:
+    SingleThreadedExecutor()  # run_node_loop builds its executor just then
+except RuntimeError:
+    pass
+gc.collect()
+print("done")
+"""
+
+
+@pytest.mark.parametrize("state, printed", [("signalled", False), ("quiet", True)])
+def test_the_half_built_executor_message_is_dropped_only_after_a_signal(state, printed):
+    # seen in test_sigint at a SIGINT right after a controller's "ready" line (the "start-up" moment)
+    # under load: "Exception ignored in: Executor.__del__ ... no attribute '_sigint_gc'"
+    result = subprocess.run([sys.executable, "-c", SHUT_DOWN_CONTEXT, state], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0 and "done" in result.stdout, result.stderr
+    assert ("_sigint_gc" in result.stderr) is printed, result.stderr

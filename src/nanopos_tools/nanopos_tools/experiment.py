@@ -90,6 +90,7 @@ class Experiment:
     frame_size: int = 100
     path: Path | None = None
     reproduces: str = ""
+    notes: list[str] = field(default_factory=list)  # what the file gives that the runs do not use
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -156,10 +157,31 @@ def _declared(node: str, values: dict[str, Any], where: str) -> dict[str, Any]:
         raise ExperimentError(str(error)) from None
 
 
-def _parameters_file(value: Any, experiment_path: Path | None, nodes: list[str], where: str) -> dict[str, Any]:
+def unused_sections(document: dict[str, Any], nodes: list[str]) -> list[str]:
+    """The sections of a parameter file that give no node of `nodes` anything (`file_values` reads
+    `/**`, the wildcard sections that match, `/<node>` and `<node>`; experiment nodes are in the
+    root namespace, so a namespace's sections never apply)."""
+    from nanopos_tools.cli.param import wildcard_match
+
+    unused = []
+    for key in document:
+        name = str(key)
+        if name == "/**":
+            continue
+        if "*" in name:
+            if not any(wildcard_match(name, f"/{node}") for node in nodes):
+                unused.append(name)
+        elif name.lstrip("/") not in nodes or name.count("/") > 1:
+            unused.append(name)
+    return unused
+
+
+def _parameters_file(value: Any, experiment_path: Path | None, nodes: list[str], where: str,
+                     notes: list[str] | None = None) -> dict[str, Any]:
     """{node: values} of a ROS 2 parameter file (e.g. `nanopos tune --write-params`) for the run's
     nodes (sections `/**/<node>`, `/<node>`, `<node>`, `/**`), a relative path taken from the
-    experiment file's folder. Its names are checked like the run's own (unknown ones refused)."""
+    experiment file's folder. Its names are checked like the run's own (unknown ones refused); the
+    sections no node of the run reads are said in `notes` (not used)."""
     from nanopos_plant.models import safe_files
     from nanopos_tools.cli.param import file_values
 
@@ -180,6 +202,10 @@ def _parameters_file(value: Any, experiment_path: Path | None, nodes: list[str],
             continue  # no section for this node
     if not found:
         raise ExperimentError(f"{where}: {file} has no section for any node of the run ({', '.join(nodes)})")
+    unused = unused_sections(document, nodes) if isinstance(document, dict) else []
+    if unused and notes is not None:
+        notes.append(f"{where}: {file}: section(s) {', '.join(unused)} not used: no node of the run by that "
+                     f"name (its nodes: {', '.join(nodes)})")
     for values in found.values():
         if isinstance(values.get("plant_preset"), str) and values["plant_preset"].endswith((".yaml", ".yml")):
             values["plant_preset"] = str((file.parent / values["plant_preset"]).resolve())
@@ -218,6 +244,7 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
     if not isinstance(runs_data, list) or not runs_data:
         raise ExperimentError("runs: expected a non-empty list of runs (each with name and nodes)")
     runs = []
+    notes: list[str] = []
     for index, run in enumerate(runs_data):
         where = f"runs[{index}]"
         if not isinstance(run, dict):
@@ -247,7 +274,7 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
         from_file: dict[str, Any] = {}
         if run.get("parameters_file") is not None:  # a tuned file's sections, under the run's own values
             from_file = _parameters_file(run["parameters_file"], path, [*LOOP_NODES, *nodes],
-                                         f"{where}.parameters_file")
+                                         f"{where}.parameters_file", notes)
             for node in nodes:
                 if node in from_file:
                     node_parameters[node] = _merge(from_file[node], node_parameters.get(node, {}))
@@ -313,7 +340,8 @@ def parse_experiment(data: Any, path: Path | None = None, quick: bool = False) -
     return Experiment(name=str(name), description=str(data.get("description", "")), duration_s=duration,
                       mode=mode, axis=str(data.get("axis", "x")), runs=runs, events=events,
                       record_topics=None if topics == "all" else list(topics), skip_s=skip,
-                      frame_size=frame_size, path=path, reproduces=str(data.get("reproduces", "")))
+                      frame_size=frame_size, path=path, reproduces=str(data.get("reproduces", "")),
+                      notes=notes)
 
 
 def load_experiment(path: str | Path, quick: bool = False) -> Experiment:

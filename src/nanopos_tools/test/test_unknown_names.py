@@ -127,6 +127,31 @@ def test_check_and_run_refuse_the_issues_experiment(tmp_path):
     assert not (tmp_path / "bags").exists()
 
 
+def test_parameter_file_sections_no_node_of_the_run_reads_are_said_not_used(tmp_path):
+    """A tuned file's sections for nodes that are not in the run were dropped silently; now each one
+    is named `not used` (the run's nodes listed), and the ones that apply still do."""
+    params = tmp_path / "tuned.yaml"
+    params.write_text(yaml.safe_dump({
+        "/**/di_controller": {"ros__parameters": {"integral_gain": 1500.0}},
+        "/**/ppf_controller": {"ros__parameters": {"damping_gain": 0.5}},
+        "stage": {"ros__parameters": {"seed": 3}},
+        "/**": {"ros__parameters": {"axis": "x"}},
+        "pdi_controller": {"ros__parameters": {"integral_gain": 1.0}},
+    }))
+    file = tmp_path / "exp.yaml"
+    file.write_text(yaml.safe_dump(experiment(parameters_file=params.name)))
+    parsed = parse_experiment(yaml.safe_load(file.read_text()), file)
+    assert parsed.runs[0].parameters["di_controller"]["integral_gain"] == 1500.0
+    assert parsed.runs[0].stage["seed"] == 3
+    (note,) = parsed.notes
+    assert "/**/ppf_controller, pdi_controller not used" in note, note
+    assert "di_controller" in note.split("its nodes:")[1]
+    result = nanopos("experiment", "check", str(file), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert f"note: runs[0].parameters_file: {params}" in result.stderr, result.stderr
+    assert "not used" in result.stderr
+
+
 # -- sweep files --------------------------------------------------------------------------------
 
 def _sweep(path: Path) -> dict:

@@ -36,6 +36,42 @@ def node_modules(package: str, nodes_dir: Path) -> dict[str, str]:
             for path in sorted(Path(nodes_dir).glob("*_node.py"))}
 
 
+ENV = "/usr/bin/env"
+BLOCK_SIGNALS = "--block-signal=INT,TERM"
+
+
+def env_blocks_signals(env: str = ENV) -> bool:
+    """`env` is GNU env >= 8.31, which can block signals for the command it execs (`--block-signal`)."""
+    import subprocess
+
+    try:
+        return subprocess.run([env, BLOCK_SIGNALS, "true"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, timeout=10).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
+def shebang(plain: str, env_ok: bool | None = None) -> str:
+    """The #! line of a node executable, from setuptools' plain '#!<python>\n'. Where GNU env can block
+    SIGINT/SIGTERM (`env -S --block-signal=INT,TERM <python>`), they are blocked from before Python starts:
+    the mask survives exec, so a signal sent during Python's own start-up (interpreter, `site`, the .pth
+    files, the ros_wheels bootstrapper's re-exec) waits for the node's handlers like one sent later
+    (issue 20 item 10). The plain line where env cannot (another libc/coreutils), or the interpreter
+    line has options or spaces that `env -S` would split differently."""
+    line = plain.rstrip("\n")
+    python = line.removeprefix("#!")
+    if not line.startswith("#!") or not python.startswith("/") or any(c.isspace() for c in python):
+        return plain
+    if not (env_blocks_signals() if env_ok is None else env_ok):
+        return plain
+    return f"#!{ENV} -S {BLOCK_SIGNALS} {python}\n"
+
+
+def interpreter(first_line: str) -> str:
+    """The Python of a node executable's #! line (either form `shebang` writes)."""
+    return first_line.removeprefix("#!").split()[-1]
+
+
 def scripts(package: str, nodes_dir: Path, header: str) -> dict[str, str]:
     """{executable: full script text}; `header` is the #! line (with its newline)."""
     text = _startup().executable_script
@@ -49,7 +85,7 @@ def commands(package: str, nodes_dir: Path) -> dict[str, Any]:
     from setuptools.command.install_scripts import install_scripts
 
     def header() -> str:
-        return str(ScriptWriter.get_header())  # '#!<sys.executable>\n', as the entry-point scripts had
+        return shebang(str(ScriptWriter.get_header()))  # from '#!<sys.executable>\n', as the entry-point scripts had
 
     class Develop(develop):  # type: ignore[misc]
         def install_egg_scripts(self, dist: Any) -> None:

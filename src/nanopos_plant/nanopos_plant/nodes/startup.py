@@ -19,21 +19,16 @@ From exec on: the node executables lib/<pkg>/<exe> are minimal scripts (`executa
 console_scripts entry points) whose first statement blocks both signals; `install_signal_handlers`
 unblocks them once the handlers are in place, so a signal sent in between waits for them ("start":
 exit 0). `nanopos run` blocks them across its exec as well (`block_signals_for_exec`).
-Limit, Python's own start-up (exec -> the script's first line: interpreter initialisation, `site`
-and the venv's .pth files) is not ours: a SIGINT then ends the process as Python does — killed by
-the signal with no output (exit -2, 130 in a shell) before the interpreter installed its handler,
-else "Fatal Python error: init_import_site: Failed to import the site module" and a
-KeyboardInterrupt traceback, exit 1 (or, if it reached Python just before the script ran, a
-KeyboardInterrupt at the script's first line, exit 130 or -2). Now and then Python prints the
-KeyboardInterrupt and goes on ("Error processing line 1 of .../ros_wheels_bootstrapper.pth", "Failed
-checking if argv[0] is an import path entry"): the node then starts and runs, that SIGINT lost.
-Measured on the 2-CPU machine at load average ~11 (30 interleaved runs of `trajectory`): Python's
-start-up median 150 ms (58-363 ms); with the former entry-point scripts the unprotected window, exec
--> handlers, was median 413 ms (156-900 ms); now exec -> blocked is median 147 ms (51-324 ms),
-Python's own, and blocked -> handlers (signal pending) median 39 ms. Unset
-_ROS_WHEELS_BOOTSTRAP_COMPLETE (a shell without it: the ros_wheels_bootstrapper .pth re-execs Python
-once) roughly doubles Python's part. `ros2 run` / `nanopos launch` start the executable directly and
-have that window; a signal sent through `nanopos run` after its exec does not.
+Python's own start-up (exec -> the script's first line: interpreter initialisation, `site`, the venv's
+.pth files, the ros_wheels bootstrapper's re-exec; median ~150 ms here under load) is covered too where
+GNU env can block signals: the executables' #! line is `#!/usr/bin/env -S --block-signal=INT,TERM
+<python>` (nanopos_plant.nodes.executables.shebang), so the mask is in place before Python starts and
+survives its exec. What is left is env's own first instant before it blocks (well under a millisecond):
+a SIGINT then kills the process by the default action, no output (exit -2). Without such an env (the
+plain #! line), a SIGINT in Python's start-up ends the process as Python does ("Fatal Python error:
+init_import_site", a KeyboardInterrupt traceback, or now and then a KeyboardInterrupt printed and lost).
+Measured before the env line (2-CPU machine, load ~11, 30 runs of `trajectory`): exec -> blocked median
+147 ms (51-324 ms), blocked -> handlers (signal pending) median 39 ms.
 
 DDS discovery: `keep_discovery_local()` sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST in the
 process when the user has not set it (issue 26 item 6), as env.sh does for a shell: Fast DDS then
@@ -89,11 +84,15 @@ def _unraisable(unraisable: Any) -> None:
     KeyboardInterrupt can land in `rclpy.task.Future.__init__` (the executor making a Task for a
     callback) before `_exception` is set, and the half-built Task's `__del__` then fails with an
     AttributeError printed as "Exception ignored in ... Traceback" (seen at a SIGINT to a running
-    foxglove_bridge). Everything else goes to Python's own hook."""
+    foxglove_bridge); likewise rclpy's own SIGINT handler shuts the context down, so an executor built
+    just then fails in `SignalHandlerGuardCondition(context)` and the half-built executor's and guard
+    condition's `__del__` fail the same way (seen at a SIGINT right after a controller's "ready" line,
+    under load). Only AttributeErrors in rclpy's `__del__` methods after a signal of ours are dropped;
+    everything else goes to Python's own hook."""
     obj = getattr(unraisable, "object", None)
     if (_received and unraisable.exc_type is AttributeError
-            and getattr(obj, "__qualname__", "") == "Future.__del__"
-            and getattr(obj, "__module__", "") == "rclpy.task"):
+            and str(getattr(obj, "__qualname__", "")).endswith(".__del__")
+            and str(getattr(obj, "__module__", "")).startswith("rclpy.")):
         return
     sys.__unraisablehook__(unraisable)
 

@@ -39,9 +39,12 @@ def _load(name: str, quick: bool) -> Any:
     from nanopos_tools.experiment import ExperimentError, load_experiment, resolve_experiment
 
     try:
-        return load_experiment(resolve_experiment(name), quick=quick)
+        experiment = load_experiment(resolve_experiment(name), quick=quick)
     except ExperimentError as error:
         raise CliError(str(error)) from error
+    for note in experiment.notes:  # a value given and not used is said, never dropped silently
+        _say(f"note: {note}")
+    return experiment
 
 
 def _say(line: str) -> None:

@@ -394,6 +394,9 @@ def _wildcard_match(pattern: str, name: str) -> bool:
     return match(pattern.strip("/").split("/"), name.strip("/").split("/"))
 
 
+wildcard_match = _wildcard_match  # for the experiment file's parameters_file (unused sections)
+
+
 def file_values(document: Any, target: str) -> dict[str, Any]:
     """The values a parameter file gives node `target`: its `/**` section, the other wildcard
     sections that match it (`/**/stage`, as launch, experiment and tune files are keyed), then the
