@@ -230,8 +230,8 @@ class ComposedLoop:
         """/<axis>/display and /<axis>/display/loop_statistics on `node`, fed by the returned tap
         (call its `step` after every frame); without a controller there is no u to show."""
         axis = self.stage.axis
-        display_pub = node.create_publisher(LoopDisplay, topics.axis_topic(axis, topics.DISPLAY), topics.display_qos())
-        statistics_pub = node.create_publisher(LoopStatistics, topics.axis_topic(axis, topics.DISPLAY_STATISTICS),
+        display_pub = node.create_publisher(LoopDisplay, topics.node_topic(axis, topics.DISPLAY), topics.display_qos())
+        statistics_pub = node.create_publisher(LoopStatistics, topics.node_topic(axis, topics.DISPLAY_STATISTICS),
                                                topics.display_qos())
         fields = {name: attribute for name, attribute in DISPLAY_FIELDS.items()
                   if self._actuation_node is not None or name not in ACTUATION_FIELDS}

@@ -125,8 +125,8 @@ def base_specs(binding: LawBinding) -> list[ParameterSpec]:
                       read_only=True),
         ParameterSpec("check_stability", True, "reject parameter changes that make the loop on plant_preset "
                       "unstable"),
-        ParameterSpec("stage_node", "/stage", "distributed mode: the stage node whose parameters carry this "
-                      "law's stage requirements"),
+        ParameterSpec("stage_node", "stage", "distributed mode: the stage node whose parameters carry this "
+                      "law's stage requirements (a relative name is in this node's namespace)"),
     ]
 
 
@@ -178,7 +178,7 @@ class ControllerNode(NanoposNode):
         # the loop's next sample index (for the log of applied changes); the composed loop sets it
         self.sample_index: Callable[[], int] = lambda: self._next_k
         self._actuation_pub = self.create_publisher(
-            ActuationFrame, topics.axis_topic(self.axis, topics.ACTUATION), topics.frame_qos())
+            ActuationFrame, topics.node_topic(self.axis, topics.ACTUATION), topics.frame_qos())
         self._stage_client: AsyncParameterClient | None = None
         # reference frames by frame index j = k0 // N: (k0, the frame's samples, built once per frame)
         self._refs: dict[int, tuple[int, list[ReferenceSample]]] = {}
@@ -602,21 +602,21 @@ class ControllerNode(NanoposNode):
         self.on_frame(self._frame_k0, len(u))
 
     def run_distributed(self, executor: SingleThreadedExecutor) -> int:
-        self._law_pub = self.create_publisher(ControllerLaw, topics.axis_topic(self.axis, topics.CONTROLLER_LAW),
+        self._law_pub = self.create_publisher(ControllerLaw, topics.node_topic(self.axis, topics.CONTROLLER_LAW),
                                               topics.controller_law_qos())
         self.publish_law()  # before the requirements: the stage checks them with this law
         if not self._push_requirements_blocking(executor):
             return 0
         axis = self.axis
         lockstep = LockstepCallbackGroup()
-        reference = self.create_subscription(ReferenceFrame, topics.axis_topic(axis, topics.REFERENCE),
+        reference = self.create_subscription(ReferenceFrame, topics.node_topic(axis, topics.REFERENCE),
                                              self._on_reference, topics.reference_qos(), callback_group=lockstep)
         self._lockstep_pub = self.create_publisher(
-            ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION), topics.lockstep_qos())
+            ActuationFrame, topics.node_topic(axis, topics.LOCKSTEP_ACTUATION), topics.lockstep_qos())
         measurement = self.create_subscription(
-            StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT), self._on_measurement,
+            StageMeasurementFrame, topics.node_topic(axis, topics.LOCKSTEP_MEASUREMENT), self._on_measurement,
             topics.lockstep_qos(), callback_group=lockstep)
-        self.get_logger().info("lockstep: waiting for y_k on " + topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT))
+        self.get_logger().info("lockstep: waiting for y_k on " + measurement.topic_name)
         # Per sample: wait for y_k (or a reference frame) alone and answer it; the executor (parameter
         # services, /clock, the stage's parameter client) is drained without waiting every few ms and
         # whenever the lockstep is quiet (see nanopos_plant.nodes.lockstep).

@@ -123,9 +123,9 @@ class HysteresisCompensatorNode(ControllerNode):
         super().__init__(node_name, **kwargs)
         self.port = _RecordingPort(self.law)
         self._hysteresis_pub = self.create_publisher(
-            HysteresisState, topics.axis_topic(self.axis, HYSTERESIS), topics.frame_qos())
+            HysteresisState, topics.node_topic(self.axis, HYSTERESIS), topics.frame_qos())
         self._estimates_pub = self.create_publisher(
-            ParameterEstimates, topics.axis_topic(self.axis, ESTIMATES), topics.frame_qos())
+            ParameterEstimates, topics.node_topic(self.axis, ESTIMATES), topics.frame_qos())
         self._rejected_seen = 0.0
 
     def on_frame(self, first_sample: int, n: int) -> None:

@@ -180,14 +180,15 @@ class IdentifierNode(NanoposNode):
         self._actuations: OrderedDict[int, frames.ActuationArrays] = OrderedDict()
         self.unpaired_frames = 0
         self.last_estimate: FrameEstimate | None = None
-        self._publisher = self.create_publisher(ParameterEstimates, topics.axis_topic(self.axis, "estimates"),
+        self._publisher = self.create_publisher(ParameterEstimates, topics.node_topic(self.axis, "estimates"),
                                                 topics.frame_qos())
-        self.create_subscription(StageMeasurementFrame, topics.axis_topic(self.axis, topics.MEASUREMENT),
+        self.create_subscription(StageMeasurementFrame, topics.node_topic(self.axis, topics.MEASUREMENT),
                                  self._on_measurement, topics.frame_qos())
-        self.create_subscription(ActuationFrame, topics.axis_topic(self.axis, topics.ACTUATION),
+        self.create_subscription(ActuationFrame, topics.node_topic(self.axis, topics.ACTUATION),
                                  self._on_actuation, topics.frame_qos())
         self._report()
-        self.get_logger().info(f"identifier ready: {values['method']} on {topics.axis_topic(self.axis, 'measurement')}"
+        measured = self.resolve_topic_name(topics.node_topic(self.axis, topics.MEASUREMENT))
+        self.get_logger().info(f"identifier ready: {values['method']} on {measured}"
                                f", fs {self.sample_rate_hz:g} Hz, input {values['input_point']}")
 
     # -- parameters --------------------------------------------------------------------------------

@@ -147,7 +147,7 @@ class MracControllerNode(ControllerNode):
     def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._estimates_pub = self.create_publisher(
-            ParameterEstimates, topics.axis_topic(self.axis, ESTIMATES), topics.frame_qos())
+            ParameterEstimates, topics.node_topic(self.axis, ESTIMATES), topics.frame_qos())
         self.last_status = MracStatus()
         self.tracking = TrackingTally()
         self.port = TrackingPort(self.law, self.tracking)  # stepped by the loop (composed) or the lockstep

@@ -193,13 +193,13 @@ class StageNode(NanoposNode):
         self._was_releasing = False
         axis = self.axis
         self._measurement_pub = self.create_publisher(
-            StageMeasurementFrame, topics.axis_topic(axis, topics.MEASUREMENT), topics.frame_qos())
+            StageMeasurementFrame, topics.node_topic(axis, topics.MEASUREMENT), topics.frame_qos())
         self._clock_pub = self.create_publisher(Clock, topics.CLOCK, topics.clock_qos())
         self._statistics_pub = self.create_publisher(
-            LoopStatistics, topics.axis_topic(axis, topics.LOOP_STATISTICS), topics.statistics_qos())
+            LoopStatistics, topics.node_topic(axis, topics.LOOP_STATISTICS), topics.statistics_qos())
         self._events_pub = self.create_publisher(
-            StageEvent, topics.axis_topic(axis, topics.STAGE_EVENTS), topics.events_qos())
-        self.create_service(RequestStageEvent, topics.axis_topic(axis, topics.REQUEST_STAGE_EVENT),
+            StageEvent, topics.node_topic(axis, topics.STAGE_EVENTS), topics.events_qos())
+        self.create_service(RequestStageEvent, topics.node_topic(axis, topics.REQUEST_STAGE_EVENT),
                             self._on_event_request)
         self._lockstep_pub: Any = None
         # the u_k of the distributed lockstep (lockstep_sources, as applied)
@@ -215,12 +215,13 @@ class StageNode(NanoposNode):
         self._published_k = -1  # the pipelined advance published y_k of this sample already
         self._pipelined = 0  # y_k+1 published from the advance (pipelined; counted for the log)
         if mode == "distributed":  # the controllers run elsewhere: check against the laws they announce
-            self.create_subscription(ControllerLaw, topics.axis_topic(axis, topics.CONTROLLER_LAW), self._on_law,
+            self.create_subscription(ControllerLaw, topics.node_topic(axis, topics.CONTROLLER_LAW), self._on_law,
                                      topics.controller_law_qos())
             self.plant_checks.append(self._check_heard_laws)
         self._update_status()
+        axis_namespace = self.full_topic(topics.MEASUREMENT).rpartition("/")[0]
         self.get_logger().info(f"stage ready: preset {self.definition.preset.name}, fs {self.sample_rate_hz:g} Hz, "
-                               f"frame_size {self.frame_size}, topics /{axis}/..."
+                               f"frame_size {self.frame_size}, topics {axis_namespace}/..."
                                + (f", {len(self._schedule)} scheduled events" if self._schedule else ""))
 
     # -- parameters -------------------------------------------------------------------------
@@ -254,12 +255,16 @@ class StageNode(NanoposNode):
         self.get_logger().info(f"plant-change gate: {msg.node} runs {msg.law}"
                                + ("" if msg.has_lti else f" (no LTI form: {msg.note})"))
 
+    def full_topic(self, name: str) -> str:
+        """The resolved name of this stage's topic `name` (its namespace, remappings), for messages."""
+        return self.resolve_topic_name(topics.node_topic(self.axis, name))
+
     def _check_heard_laws(self, preset: StagePreset, cfg: StageConfig,
                           changed: Mapping[str, Any]) -> tuple[str | None, str | None]:
         """The distributed mode's plant-change check: the laws heard on /<axis>/controller_law."""
         # only the controllers still running: a law whose node has gone (a controller restarted
         # under another name) would otherwise be summed with its successor
-        topic = topics.axis_topic(self.axis, topics.CONTROLLER_LAW)
+        topic = self.full_topic(topics.CONTROLLER_LAW)
         running = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                    for info in self.get_publishers_info_by_topic(topic)}
         heard = {node: msg for node, msg in self._heard_laws.items() if node in running}
@@ -562,8 +567,8 @@ class StageNode(NanoposNode):
         return wanted == 0 or self._measurement_pub.get_subscription_count() >= wanted
 
     def _peers_ready(self) -> bool:
-        meas = topics.axis_topic(self.axis, topics.LOCKSTEP_MEASUREMENT)
-        act = topics.axis_topic(self.axis, topics.LOCKSTEP_ACTUATION)
+        meas = topics.node_topic(self.axis, topics.LOCKSTEP_MEASUREMENT)
+        act = topics.node_topic(self.axis, topics.LOCKSTEP_ACTUATION)
         return (self.subscribers_ready() and self.count_subscribers(meas) >= 1
                 and self.count_publishers(act) >= int(self._applied["lockstep_sources"]))
 
@@ -578,7 +583,7 @@ class StageNode(NanoposNode):
     def _reference_reads_clock(self) -> bool:
         """Some node publishes /<axis>/reference, and every such node subscribes /clock (ROS graph)."""
         publishers = {(i.node_namespace, i.node_name)
-                      for i in self.get_publishers_info_by_topic(topics.axis_topic(self.axis, topics.REFERENCE))}
+                      for i in self.get_publishers_info_by_topic(topics.node_topic(self.axis, topics.REFERENCE))}
         readers = {(i.node_namespace, i.node_name) for i in self.get_subscriptions_info_by_topic(topics.CLOCK)}
         return bool(publishers) and publishers <= readers
 
@@ -629,28 +634,28 @@ class StageNode(NanoposNode):
         """The stage's half of the lockstep (steps 1, 5–7 of the sample cycle); returns an exit code."""
         axis = self.axis
         self._lockstep_pub = self.create_publisher(
-            StageMeasurementFrame, topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT), topics.lockstep_qos())
-        actuation = self.create_subscription(ActuationFrame, topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION),
+            StageMeasurementFrame, topics.node_topic(axis, topics.LOCKSTEP_MEASUREMENT), topics.lockstep_qos())
+        actuation = self.create_subscription(ActuationFrame, topics.node_topic(axis, topics.LOCKSTEP_ACTUATION),
                                              self.inbox.on_actuation, topics.lockstep_qos(),
                                              callback_group=LockstepCallbackGroup())
         self._lockstep_wait = LockstepWait(self, [actuation])
         self._y_message = frames.MeasurementSampleWriter(self.sample_rate_hz)
         self._set_waiting(f"{self._applied['lockstep_sources']} controller process(es) on "
-                          f"{topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION)} and "
-                          f"{topics.axis_topic(axis, topics.LOCKSTEP_MEASUREMENT)}")
-        self.get_logger().info("waiting for controllers on " + topics.axis_topic(axis, topics.LOCKSTEP_ACTUATION))
+                          f"{self.full_topic(topics.LOCKSTEP_ACTUATION)} and "
+                          f"{self.full_topic(topics.LOCKSTEP_MEASUREMENT)}")
+        self.get_logger().info("waiting for controllers on " + self.full_topic(topics.LOCKSTEP_ACTUATION))
         self._spin_until(executor, self._peers_ready)
         # A trajectory publishes its frames ahead of the stage's /clock; one that has not found the
         # stage's /clock yet stops at `lead_frames` and the lockstep stalls there (the watchdog trips;
         # discovery here can take 3 s). Wait until every node publishing the reference reads /clock,
         # for reference_wait_s at most (a reference node may not read /clock).
         wait_s = float(self._applied["reference_wait_s"])
-        self._set_waiting(f"a node publishing {topics.axis_topic(axis, topics.REFERENCE)} to read /clock "
+        self._set_waiting(f"a node publishing {self.full_topic(topics.REFERENCE)} to read /clock "
                           f"(reference_wait_s = {wait_s:g} s at most)")
         self._spin_until(executor, self._reference_reads_clock, time.monotonic() + wait_s)
         if wait_s > 0 and not self._reference_reads_clock():
             self.get_logger().warning(
-                f"after reference_wait_s = {wait_s:g} s no node publishing {topics.axis_topic(axis, topics.REFERENCE)} "
+                f"after reference_wait_s = {wait_s:g} s no node publishing {self.full_topic(topics.REFERENCE)} "
                 "(a trajectory) is seen reading /clock; starting the lockstep anyway")
         self.frame_boundary()
         self.get_logger().info("lockstep running")

@@ -1,6 +1,7 @@
 """Topic and service names and their QoS, in one place for every nanopos node.
 
-Names live in the axis namespace (ARCHITECTURE.md "Time, sampling and loop closure"):
+Names live in the axis namespace (ARCHITECTURE.md "Time, sampling and loop closure"), relative to
+the node's namespace (`node_topic`; shown here for the root namespace):
 `/<axis>/reference`, `/<axis>/measurement`, `/<axis>/actuation`, `/<axis>/loop_statistics`,
 `/<axis>/stage_events`, the stage's service `/<axis>/request_stage_event`, and the one-sample
 lockstep exchange of the distributed mode `/<axis>/lockstep/measurement` (y_k, stage → controllers)
@@ -54,12 +55,21 @@ def is_display(topic: str) -> bool:
     return topic.endswith(("/" + DISPLAY, "/" + DISPLAY_STATISTICS))
 
 
-def axis_topic(axis: str, name: str) -> str:
-    """The absolute topic name of `name` in the namespace of `axis` (e.g. /x/measurement)."""
+def node_topic(axis: str, name: str) -> str:
+    """The name a node gives its topics and services: relative, `<axis>/<name>` (e.g. x/measurement),
+    so rcl resolves it in the node's namespace — /x/measurement by default, /stage2/x/measurement under
+    `--ros-args -r __ns:=/stage2` — and two stages in two namespaces do not cross (ROS convention,
+    issue 23 item 7). /clock and /diagnostics stay global."""
     axis = axis.strip("/")
     if not axis:
         raise ValueError("axis must be a non-empty name such as 'x'")
-    return f"/{axis}/{name}"
+    return f"{axis}/{name}"
+
+
+def axis_topic(axis: str, name: str) -> str:
+    """The absolute name of `name` for a node in the root namespace (e.g. /x/measurement): what the
+    tools, experiments and bags use; a node itself names its topics with `node_topic`."""
+    return "/" + node_topic(axis, name)
 
 
 def frame_qos() -> QoSProfile:

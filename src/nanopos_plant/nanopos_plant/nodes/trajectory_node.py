@@ -161,7 +161,7 @@ class TrajectoryNode(NanoposNode):
         self.axis = str(values["axis"])
         self.trajectory = TrajectoryPort(build_trajectory(values))
         self.trajectory.on_reject.append(self._on_reject)
-        self._pub = self.create_publisher(ReferenceFrame, topics.axis_topic(self.axis, topics.REFERENCE),
+        self._pub = self.create_publisher(ReferenceFrame, topics.node_topic(self.axis, topics.REFERENCE),
                                           topics.reference_qos())
         self._next_frame = 0
         self._clock_k = 0
