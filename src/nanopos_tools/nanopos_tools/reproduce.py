@@ -14,7 +14,7 @@ import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from nanopos_plant.reproduction import ReproductionRecord
+from nanopos_plant.reproduction import NO_TOLERANCE, NOT_COMPARABLE, OFF, WITHIN, ReproductionRecord, status
 
 _PACKAGES = ("nanopos_plant", "nanopos_control", "nanopos_ident")
 TableFunction = Callable[[bool], list[ReproductionRecord]]
@@ -87,12 +87,31 @@ def _fmt(value: float | None) -> str:
 
 
 def flag(record: ReproductionRecord) -> str:
-    """'ok' within tolerance (default 5 %), 'differs' beyond it, '' without a thesis value."""
-    diff = record.rel_diff
-    if diff is None:
-        return ""
-    tolerance = record.tolerance if record.tolerance is not None else 0.05
-    return "ok" if abs(diff) <= tolerance else "differs"
+    """The record's `status`: 'ok' within its stated tolerance, 'off' beyond it, 'not comparable'
+    (with the reason), 'no tolerance' when it states neither (there is no default tolerance)."""
+    return status(record)
+
+
+def summary(run: ReproductionRun) -> str:
+    """'N within tolerance, M not comparable, K off' (and any record without a stated tolerance)."""
+    counts = {key: 0 for key in (WITHIN, NOT_COMPARABLE, OFF, NO_TOLERANCE)}
+    for record in run.records:
+        counts[status(record)] += 1
+    line = (f"{counts[WITHIN]} within tolerance, {counts[NOT_COMPARABLE]} not comparable, "
+            f"{counts[OFF]} off")
+    if counts[NO_TOLERANCE]:
+        line += f", {counts[NO_TOLERANCE]} without a stated tolerance"
+    if run.failures:
+        line += f"; {len(run.failures)} table(s) failed: {', '.join(run.failures)}"
+    return line
+
+
+def _why(record: ReproductionRecord) -> str:
+    """The note, with the tolerance's cause or the not-comparable reason in front."""
+    head = (f"not comparable: {record.not_comparable}" if record.not_comparable
+            else f"tolerance {100 * record.tolerance:.3g} %: {record.cause}" if record.tolerance is not None
+            and record.cause else "")
+    return "; ".join(part for part in (head, record.note) if part)
 
 
 def rows(run: ReproductionRun) -> list[list[str]]:
@@ -100,7 +119,7 @@ def rows(run: ReproductionRun) -> list[list[str]]:
     for r in run.records:
         diff = r.rel_diff
         out.append([r.table, r.row, r.quantity, _fmt(r.ours), _fmt(r.thesis), r.unit,
-                    "—" if diff is None else f"{100 * diff:+.1f} %", flag(r), r.note])
+                    "—" if diff is None else f"{100 * diff:+.1f} %", flag(r), _why(r)])
     return out
 
 
@@ -115,6 +134,7 @@ def text_table(run: ReproductionRun, max_note: int = 60) -> str:
     lines.insert(1, "  ".join("-" * w for w in widths))
     for table, error in run.failures.items():
         lines.append(f"table {table} FAILED: {error}")
+    lines.append(summary(run))
     return "\n".join(lines)
 
 
@@ -122,7 +142,8 @@ def markdown_report(run: ReproductionRun) -> str:
     lines = ["# nanopos — thesis tables reproduced", "",
              f"Run {'at quick (CI) sizes' if run.quick else 'at full size'}, "
              f"{time.strftime('%Y-%m-%d %H:%M:%S')}. `diff` is (ours − thesis) / |thesis|; "
-             "`ok` means within the record's tolerance (5 % unless the note says otherwise).", ""]
+             "`ok` means within the record's tolerance, whose cause the note gives first; `not comparable` "
+             "gives the reason; `off` is beyond the tolerance.", "", f"**Summary:** {summary(run)}.", ""]
     by_table: dict[str, list[list[str]]] = {}
     for row in rows(run):
         by_table.setdefault(row[0], []).append(row)

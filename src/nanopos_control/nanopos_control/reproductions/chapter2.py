@@ -11,6 +11,7 @@ Units: SI in `ours` and `thesis` (µm → m); relative errors and reductions in 
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -71,6 +72,12 @@ THESIS_2_3: tuple[tuple[str, str, float, float], ...] = (
     ("2.5 µm @ 5.0 Hz", "7.5um_5hz", 0.28, 12.0),
     ("7.5 µm @ 5.0 Hz", "2.5um_5hz", 0.67, 9.2),
 )
+
+
+def printed_rounding(value: float, digits: int = 2) -> float:
+    """Relative rounding error of a value printed with `digits` significant digits (half a unit of
+    the last digit over the value): Tables 2.1–2.3 print two."""
+    return 0.5 * 10.0 ** (math.floor(math.log10(abs(value))) - digits + 1) / abs(value)
 
 
 def stage_gain() -> float:
@@ -165,25 +172,54 @@ def _table_2_2_rows(
         extra: dict[str, Any] = {"estimates_compensated": hc.estimates, "gain_linear": lin.estimates["gain"],
                                  "periods": n_per}
         size = f"{n_per} periods" + (" (quick)" if quick else "")
-        records += [
-            ReproductionRecord(table, row.label, "abs_error_linear", lin.max_error, th[0] * UM, "m",
-                               f"{note}; {size}", 0.2 if table == "2.2" else None, extra),
-            ReproductionRecord(table, row.label, "rel_error_linear", lin.relative_error, th[1], "%",
-                               f"{note}; {size}", 0.2 if table == "2.2" else None),
-            ReproductionRecord(table, row.label, "abs_error_compensated", hc.max_error, th[2] * UM, "m",
-                               f"{note}; the thesis residual is model discrepancy at the extrema; {size}"),
-            ReproductionRecord(table, row.label, "rel_error_compensated", hc.relative_error, th[3], "%",
-                               f"{note}; {size}"),
-            ReproductionRecord(table, row.label, "error_reduction", reduction, th[4], "%", f"{note}; {size}"),
-        ]
+        if table == "2.2":
+            # model mismatch: the thesis' compensated residual (column 3) is what the CH model misses
+            # of the real actuator; a CH actuator's linear error can differ from the real one by that much
+            mismatch = th[2] / th[0]
+            lin_cause = (f"model mismatch: the thesis' compensated residual {th[2]:g} µm is the part of the real "
+                         f"actuator the CH model misses, {100 * mismatch:.1f} % of its {th[0]:g} µm linear error; "
+                         "a CH actuator's linear error differs by at most that, plus the two printed digits")
+            tol_abs = mismatch + printed_rounding(th[0])
+            tol_rel = mismatch + printed_rounding(th[1])
+            absent = (f"the simulated actuator is the CH model itself, so the model discrepancy that makes up the "
+                      f"thesis' residual ({th[2]:g} µm) is absent by construction")
+            # the reduction 100 (1 − e_h/e_l) lies between the thesis' and 100 % once that discrepancy is gone
+            red_tol = (100.0 - th[4]) / th[4] + printed_rounding(th[4])
+            red_cause = (f"model mismatch: without the discrepancy the reduction can only rise, at most to 100 %: "
+                         f"(100 − {th[4]:g})/{th[4]:g} plus two printed digits")
+            records += [
+                ReproductionRecord(table, row.label, "abs_error_linear", lin.max_error, th[0] * UM, "m",
+                                   f"{note}; {size}", tol_abs, extra, cause=lin_cause),
+                ReproductionRecord(table, row.label, "rel_error_linear", lin.relative_error, th[1], "%",
+                                   f"{note}; {size}", tol_rel, cause=lin_cause),
+                ReproductionRecord(table, row.label, "abs_error_compensated", hc.max_error, th[2] * UM, "m",
+                                   f"{note}; {size}", not_comparable=absent),
+                ReproductionRecord(table, row.label, "rel_error_compensated", hc.relative_error, th[3], "%",
+                                   f"{note}; {size}", not_comparable=absent),
+                ReproductionRecord(table, row.label, "error_reduction", reduction, th[4], "%", f"{note}; {size}",
+                                   red_tol, cause=red_cause),
+            ]
+        else:
+            other = ("the Preisach stage is a deliberately mismatched actuator (fitted to the 5 µm CH set, not to "
+                     "this row or to the thesis' actuator): it shows compensation under mismatch, not the "
+                     "thesis' numbers")
+            records += [
+                ReproductionRecord(table, row.label, q, value, thesis, unit, f"{note}; {size}",
+                                   extra=extra if q == "abs_error_linear" else {}, not_comparable=other)
+                for q, value, thesis, unit in (
+                    ("abs_error_linear", lin.max_error, th[0] * UM, "m"),
+                    ("rel_error_linear", lin.relative_error, th[1], "%"),
+                    ("abs_error_compensated", hc.max_error, th[2] * UM, "m"),
+                    ("rel_error_compensated", hc.relative_error, th[3], "%"),
+                    ("error_reduction", reduction, th[4], "%"))
+            ]
     return records
 
 
 def table_2_2(quick: bool = True) -> list[ReproductionRecord]:
     """Table 2.2 on the Coleman–Hodgdon stage (each row with its own Table 2.1 set)."""
     rows = ROWS[:1] if quick else ROWS
-    note = ("CH stage from the row's Table 2.1 set; linear 20 % tolerance: the real stage adds creep "
-            "and non-CH shape; compensated: the simulated actuator has the model's structure")
+    note = "CH stage from the row's Table 2.1 set (the thesis' model of its actuator for this signal)"
     return _table_2_2_rows(rows, lambda row: ch_stage(row.table_set), "2.2", quick, note)
 
 
@@ -206,9 +242,16 @@ def table_2_3(quick: bool = True) -> list[ReproductionRecord]:
         res = run_feedforward(ch_stage(row.table_set), row, compensate=True, periods=3 if quick else 5,
                               start=fixed, adapt=False)
         note = f"CH stage from the {row.table_set} set, compensator frozen at the {other_set} set of Table 2.1"
+        residual = THESIS_2_2[label][2]  # Table 2.2 compensated error of the applied row: CH's misfit
+        cause = (f"model mismatch: the real actuator differs from the {row.table_set} CH set by its Table 2.2 "
+                 f"compensated residual {residual:g} µm, {100 * residual / th_abs:.1f} % of {th_abs:g} µm, "
+                 "plus the two printed digits")
+        mismatch = residual / th_abs
         records += [
-            ReproductionRecord("2.3", label, "abs_error", res.max_error, th_abs * UM, "m", note, 0.5),
-            ReproductionRecord("2.3", label, "rel_error", res.relative_error, th_rel, "%", note, 0.5),
+            ReproductionRecord("2.3", label, "abs_error", res.max_error, th_abs * UM, "m", note,
+                               mismatch + printed_rounding(th_abs), cause=cause),
+            ReproductionRecord("2.3", label, "rel_error", res.relative_error, th_rel, "%", note,
+                               mismatch + printed_rounding(th_rel), cause=cause),
         ]
     return records
 
@@ -222,7 +265,9 @@ def table_2_1_gain(quick: bool = True) -> list[ReproductionRecord]:
         records.append(ReproductionRecord(
             "2.1", row.label, "gain", effective_gain(p, -u_amp, u_amp), p.gain, "m/V",
             "(2.33) on the stationary loop of the row's parameters; the thesis fitted K by least "
-            "squares separately; three printed digits", 0.01,
+            "squares separately", 0.01,
+            cause="three printed digits of K (≤ 0.36 % rounding at 0.141) and the thesis' separate least-squares "
+                  "fit of K over the same loop: 1 %",
         ))
     return records
 

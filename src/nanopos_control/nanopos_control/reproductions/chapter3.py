@@ -55,6 +55,8 @@ TABLE_OF_ROW = {"PPF": "3.2", "IRC": "3.3", "IFF": "3.4", "PSD": "3.5", "DI": "3
 
 # Relative tolerances, with the reason
 TOL_MEASURE = 0.01  # Table 3.8 prints three digits (≤ 0.5 % rounding); all rows agree to < 0.5 %
+CAUSE_MEASURE = ("printed digits: Table 3.8 prints three (≤ 0.5 % rounding), and the analysis grid "
+                 "resolves BW to < 0.3 %: 1 %")
 NOTE_MEASURE = (
     "Table 3.1 stage, G_p = G_w with W_r = W_a only (20 kHz; DI/MRC: the law's cut-off), as in §3.4: "
     "amplifier and 100 kHz sensor bandwidths left out. With the sensor pole in, ‖D‖∞ drops 1–3 %."
@@ -101,17 +103,24 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             m = loop_measures(law, loop_plant(PRESET, include_instrumentation=False))
-        note, tol = (NOTE_MRC, None) if row == "MRC" else (NOTE_MEASURE, TOL_MEASURE)
+        if row == "MRC":  # issue 24 item 5: the readings of App. E are tabulated elsewhere
+            note, tol, cause, other = "", None, "", NOTE_MRC.removeprefix("differs: ")
+        else:
+            note, tol, cause, other = NOTE_MEASURE, TOL_MEASURE, CAUSE_MEASURE, ""
         records += [
-            ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", note, tol),
-            ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", note, tol),
-            ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note, tol),
+            ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", note, tol,
+                               cause=cause, not_comparable=other),
+            ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", note, tol,
+                               cause=cause, not_comparable=other),
+            ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note, tol,
+                               cause=cause, not_comparable=other),
         ]
         records.append(
             ReproductionRecord(
                 "3.8", row, "inverse_gamma_s", math.nan, inv_gamma, "",
-                "not reproduced: the uncertainty weights δ_i of figs. 3.4b–3.6b are only plotted, not "
-                "given as formulas; `robust_stability_gamma` computes (3.13) for any weights supplied.",
+                "`robust_stability_gamma` computes (3.13) for any weights supplied.",
+                not_comparable="not reproduced: an unstated thesis input, the uncertainty weights δ_i of "
+                               "figs. 3.4b–3.6b are only plotted, not given as formulas",
             )
         )
     return records
@@ -132,26 +141,66 @@ TUNING_NOTES = {
         "J grid of (3.14) not stated in the thesis."
     ),
 }
-TOL_TUNED = 0.05  # the thesis' three digits and an unstated J grid: a few percent
-TOL_TUNED_LOOSE = {"PPF": None, "IFF": 0.15, "PSD": 0.15}
+TOL_TUNED_PRINTED = 0.005  # three printed digits
+# source: assumed, not in the thesis — the resolution of its optimum in J: the thesis names neither its
+# optimiser nor its stopping rule; a point whose J is within 0.1 % of the minimum is taken as optimal
+FLAT_J = 1e-3
+
+
+def flat_width(objective: Any, values: dict[str, float], name: str, towards: float,
+               rise: float = FLAT_J) -> float:
+    """Relative distance from our optimum along parameter `name` (the others fixed), towards the
+    value `towards`, at which J of (3.14) has risen by the fraction `rise`: how well J fixes that
+    parameter. Capped at twice the distance to `towards` (J still within `rise` there)."""
+    import scipy.optimize
+
+    j0 = objective(values)
+    sign = 1.0 if towards >= values[name] else -1.0
+    span = min(2.0 * abs(towards / values[name] - 1.0), 0.99 if sign < 0 else 10.0)
+
+    def excess(x: float) -> float:
+        return objective({**values, name: values[name] * (1.0 + sign * x)}) - j0 * (1.0 + rise)
+
+    if span <= 0 or excess(span) < 0:
+        return span
+    return float(scipy.optimize.brentq(excess, 0.0, span, xtol=1e-4))
 
 
 def _tuned_table(row: str, quick: bool) -> list[ReproductionRecord]:
+    from nanopos_control.tuning import FlatnessObjective, get_scheme
+    from nanopos_plant.models.presets import get_preset
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = tune(SCHEME_OF_ROW[row], PRESET, max_evaluations=300 if quick else 800,
                       include_instrumentation=False)
+        objective = FlatnessObjective(get_scheme(SCHEME_OF_ROW[row]), get_preset(PRESET),
+                                      include_instrumentation=False)
+        ours_values = {name: float(v) for name, v in result.values.items()}
+        j_ours = objective(ours_values)
+        j_thesis = objective({**ours_values, **THESIS_PARAMS[row]})
+        widths = {name: flat_width(objective, ours_values, name, thesis)
+                  for name, thesis in THESIS_PARAMS[row].items()}
+    excess = j_thesis / j_ours - 1.0
     records = []
     for name, thesis in THESIS_PARAMS[row].items():
         ours = result.values[name]
-        tol: float | None = TOL_TUNED
         note = f"(3.15) by grid + Nelder–Mead on 300 log points 1 Hz–50 kHz; {result.seconds:.1f} s"
-        if row in TOL_TUNED_LOOSE:
-            tol = TOL_TUNED_LOOSE[row]
+        if row in TUNING_NOTES:
             note = TUNING_NOTES[row] + " " + note
+        tol = max(TOL_TUNED_PRINTED, widths[name])
+        cause = (f"an unstated thesis input, its optimum's resolution: J rises by {100 * FLAT_J:g} % "
+                 f"(assumed resolution) {100 * widths[name]:.2g} % away along {name} (computed), "
+                 f"or three printed digits (0.5 %)")
+        other = ""
+        if abs(ours / thesis - 1.0) > tol and excess <= FLAT_J:
+            other = (f"a flat valley of J: the thesis' point costs only {100 * excess:.2g} % more than ours "
+                     f"(< the {100 * FLAT_J:g} % resolution), so J does not fix {name} along the valley")
+            tol, cause = None, ""
         records.append(
             ReproductionRecord(TABLE_OF_ROW[row], row, name, ours, thesis, _unit(name), note, tol,
-                               extra={"cost": result.cost, "seconds": result.seconds})
+                               extra={"cost": result.cost, "seconds": result.seconds, "cost_at_thesis": j_thesis,
+                                      "flat_width": widths[name]}, cause=cause, not_comparable=other)
         )
     return records
 
@@ -168,7 +217,8 @@ def integral_limit(quick: bool = True) -> list[ReproductionRecord]:
     """k_i* of (3.16) for the dominant mode of Table 3.1."""
     return [
         ReproductionRecord("(3.16)", "dominant mode", "integral_gain_limit", dominant_integral_limit(PRESET),
-                           1.75e4 / UM, "V/(m s)", "2ζ₂ω₂³/β₂ from Table 3.1; three printed digits", 0.005)
+                           1.75e4 / UM, "V/(m s)", "2ζ₂ω₂³/β₂ from Table 3.1", 0.005,
+                           cause="three printed digits (≤ 0.29 % rounding at 1.75), a closed form: 0.5 %")
     ]
 
 
@@ -177,8 +227,10 @@ def minmax_cutoff(quick: bool = True) -> list[ReproductionRecord]:
     cutoff_hz, worst = minmax_real_cutoff(PRESET)
     return [
         ReproductionRecord("(3.48)", "DI", "filter_cutoff_hz", cutoff_hz, 1110.0, "Hz",
-                           "min over ω_c of max Re λ at k_i = k_i*; three printed digits", 0.01,
-                           extra={"max_real_pole": worst})
+                           "min over ω_c of max Re λ at k_i = k_i*", 0.01,
+                           extra={"max_real_pole": worst},
+                           cause="three printed digits (≤ 0.45 % rounding) and the search's resolution of a "
+                                 "kinked min–max (0.2 %): 1 %")
     ]
 
 

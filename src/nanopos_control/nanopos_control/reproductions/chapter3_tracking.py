@@ -39,8 +39,12 @@ THESIS_RMSE_ME = {"PPF": (0.194, 0.231), "IRC": (0.173, 0.213), "IFF": (0.123, 0
                   "DI": (0.197, 0.235), "MRC": (0.108, 0.159)}
 NOTE_TRACKING = (
     "simulated: Table 3.1 stage + Table 2.1 (5 µm, 5 Hz) hysteresis moved onto it, noise, quantisation, "
-    "filters; thesis: measured on the real stage, whose unmodelled dynamics, hysteresis and DAC artefacts "
-    "the model lacks — agreement within a factor of about two is what the model supports")
+    "filters, no computational delay (the delayed run is the record '…, 1-sample delay')")
+NOT_COMPARABLE_TRACKING = (
+    "model mismatch with the real stage that no number bounds: the thesis measured the real stage, whose "
+    "unmodelled modes, its own hysteresis and creep (here a Table 2.1 row moved onto the Table 3.1 stage) and DAC "
+    "artefacts the model lacks; ours come out 0.5–0.9× the measured errors. Only the ranking is compared "
+    "(test: IFF and MRC best, as §3.5.2)")
 
 
 @dataclass(frozen=True)
@@ -69,11 +73,13 @@ def triangle(frequency_hz: float = 80.0, amplitude_m: float = 1.0 * UM) -> Modif
                             linear_fraction=0.9, derivatives=2)
 
 
-def track(row: str, periods: int, settle_periods: int, seed: int = 1) -> TrackingRun:
+def track(row: str, periods: int, settle_periods: int, seed: int = 1, computational_delay: int = 0) -> TrackingRun:
     """Run scheme `row` with the thesis' parameters on the full stage; metrics over the last
-    `periods - settle_periods` whole periods."""
+    `periods - settle_periods` whole periods. `computational_delay=1`: the DAC gets u_{k-1} (one
+    sample of computation time, 10 µs at 100 kHz; the thesis states no I/O latency)."""
     law = thesis_law(row)
-    loop = ClosedLoop(full_stage(seed), triangle(), feedforward=[], feedback=[law], frame_size=1000)
+    loop = ClosedLoop(full_stage(seed), triangle(), feedforward=[], feedback=[law], frame_size=1000,
+                      computational_delay=computational_delay)
     n_period = int(round(FS / 80.0))
     record = loop.run(periods * n_period)
     start = settle_periods * n_period
@@ -88,12 +94,22 @@ def table_3_8_tracking(quick: bool = True) -> list[ReproductionRecord]:
     records = []
     for row in ROWS:
         run = track(row, periods, settle)
+        delayed = track(row, periods, settle, computational_delay=1)
         rmse_thesis, me_thesis = THESIS_RMSE_ME[row]
         note = NOTE_TRACKING + (f"; quick: {periods - settle} periods after {settle}" if quick else "")
         extra = {"periods": periods, "settle_periods": settle}
-        records.append(ReproductionRecord("3.8", row, "rmse_m", run.rmse_m, rmse_thesis * UM, "m", note, 1.0, extra))
-        records.append(ReproductionRecord("3.8", row, "max_error_m", run.max_error_m, me_thesis * UM, "m", note, 1.0,
-                                          extra))
+        records.append(ReproductionRecord("3.8", row, "rmse_m", run.rmse_m, rmse_thesis * UM, "m", note,
+                                          extra=extra, not_comparable=NOT_COMPARABLE_TRACKING))
+        records.append(ReproductionRecord("3.8", row, "max_error_m", run.max_error_m, me_thesis * UM, "m", note,
+                                          extra=extra, not_comparable=NOT_COMPARABLE_TRACKING))
+        for quantity, value, undelayed in (("rmse_m", delayed.rmse_m, run.rmse_m),
+                                           ("max_error_m", delayed.max_error_m, run.max_error_m)):
+            records.append(ReproductionRecord(
+                "3.8", f"{row}, 1-sample delay", quantity, value, None, "m",
+                f"the same run with one sample of computational delay (ClosedLoop computational_delay=1, the "
+                f"stage node's `computational_delay`): {100 * (value / undelayed - 1):+.1f} % against no delay",
+                extra={**extra, "without_delay": undelayed, "relative_change": value / undelayed - 1},
+                not_comparable="the thesis states no I/O latency; this is the effect of one sample of it"))
     return records
 
 
