@@ -55,7 +55,14 @@ FS = SAMPLE_RATE_HZ
 TWO_PI = 2.0 * math.pi
 KP = 1.0 / UM  # k_p = 1 V/µm (§4.4.1)
 LINEAR_FRACTION = 13.5 / 14.25  # "14.25 µm amplitude (27 µm linear range)", figs. 4.16–4.18
-NOTE_ANALYSIS = "G_p = W_a G_w W_r of Table 4.1 (amplifier, sensor neglected, §4.2); thesis prints 3 digits"
+NOTE_ANALYSIS = "G_p = W_a G_w W_r of Table 4.1 (amplifier, sensor neglected, §4.2)"
+CAUSE_3_DIGITS = "printed digits: three (≤ 0.5 % rounding) and the search's resolution (< 0.3 %): 1 %"
+
+
+def _digits_cause(value: float, digits: int, extra: str = "") -> str:
+    """'printed digits: …' with the rounding of `value` printed with `digits` significant digits."""
+    rounding = 0.5 * 10.0 ** (math.floor(math.log10(abs(value))) - digits + 1) / abs(value)
+    return f"printed digits: {digits} (≤ {100 * rounding:.2g} % rounding of {value:.{digits}g})" + extra
 
 
 def _mode() -> Any:
@@ -72,6 +79,8 @@ def proportional_limit(quick: bool = True) -> list[ReproductionRecord]:
     return [ReproductionRecord(
         "(4.19)", "ADE 6810, ω_c = 2π·100 kHz", "proportional_gain_limit", kp, 40.0 / UM, "V/m",
         "thesis: 'limited to k_p ≤ 40' — a rounded bound; (4.19) with Table 4.1 gives 41.8 V/µm", 0.06,
+        cause="printed digits: the thesis rounds the bound down to 40 (two digits, ±1.25 %) from a value it does "
+              "not print; 41.8 is 4.4 % above, so 6 %",
     )]
 
 
@@ -84,12 +93,14 @@ def cutoff_4_20(quick: bool = True) -> list[ReproductionRecord]:
     ratio = integral_gain_limit(KP, fc, plant) / ki_star
     return [
         ReproductionRecord("(4.20)", "k_p = 1 V/µm", "integral_gain_limit", ki_star, 1300.0 / UM, "V/(m s)",
-                           "(3.16) with Table 4.1 (thesis '≈ 1300')", 0.01),
+                           "(3.16) with Table 4.1 (thesis '≈ 1300')", 0.01,
+                           cause="a closed form on Table 4.1's three-digit values (≤ 0.5 % each): 1 %"),
         ReproductionRecord("(4.20)", "k_p = 1 V/µm, k_i = k_i*", "filter_cutoff_hz", fc, 584.0, "Hz",
                            NOTE_ANALYSIS + "; grid + bounded search of max Re λ", 0.01,
-                           extra={"max_real_pole": worst}),
+                           extra={"max_real_pole": worst}, cause=CAUSE_3_DIGITS),
         ReproductionRecord("(4.20)", "at the (4.20) cut-off", "integral_limit_over_ki_star", ratio, 12.0, "-",
-                           "thesis: 'about 12·k_i*'", 0.05),
+                           "thesis: 'about 12·k_i*'", 0.05,
+                           cause="printed digits: 'about 12', an integer (±0.5, 4.2 %): 5 %"),
     ]
 
 
@@ -99,9 +110,9 @@ def table_4_2(quick: bool = True) -> list[ReproductionRecord]:
     note = NOTE_ANALYSIS + "; J of (3.14) on the project's 300-point log grid (1 Hz – 50 kHz)"
     return [
         ReproductionRecord("4.2", "k_p = 1 V/µm", "integral_gain", params.integral_gain, 8.33e3 / UM, "V/(m s)",
-                           note, 0.01, extra={"cost": cost}),
+                           note, 0.01, extra={"cost": cost}, cause=CAUSE_3_DIGITS),
         ReproductionRecord("4.2", "k_p = 1 V/µm", "filter_cutoff_hz", params.filter_cutoff_hz, 737.0, "Hz",
-                           note, 0.01),
+                           note, 0.01, cause=CAUSE_3_DIGITS),
     ]
 
 
@@ -116,15 +127,20 @@ def section_4_4_1(quick: bool = True) -> list[ReproductionRecord]:
     for row, params, (gm, pm, peak, bw, sigma) in rows:
         m = pi_measures(params, uncertainty=weight)
         out += [
-            ReproductionRecord("4.4.1", row, "gain_margin_db", m.gain_margin_db, gm, "dB", NOTE_ANALYSIS, 0.02),
+            ReproductionRecord("4.4.1", row, "gain_margin_db", m.gain_margin_db, gm, "dB", NOTE_ANALYSIS, 0.02,
+                               cause=_digits_cause(gm, 3, ", and a margin in dB read off a Bode plot: 2 %")),
             ReproductionRecord("4.4.1", row, "phase_margin_deg", m.phase_margin_deg, pm, "deg",
-                               NOTE_ANALYSIS + "; at the first gain crossover (the thesis' reading)", 0.01),
+                               NOTE_ANALYSIS + "; at the first gain crossover (the thesis' reading)", 0.01,
+                               cause=_digits_cause(pm, 3, ": 1 %")),
             ReproductionRecord("4.4.1", row, "peak_t_db", m.peak_t_db, peak, "dB",
-                               NOTE_ANALYSIS + "; max |T̄|, T̄ = w/r = L̄S̄", 0.03),
+                               NOTE_ANALYSIS + "; max |T̄|, T̄ = w/r = L̄S̄", 0.03,
+                               cause=_digits_cause(peak, 2, " (18 dB: 2.8 %): 3 %")),
             ReproductionRecord("4.4.1", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz",
-                               "first −3 dB crossing of |1 − T̄| (§3.3.1); thesis 'approximately'", 0.05),
+                               "first −3 dB crossing of |1 − T̄| (§3.3.1)", 0.05,
+                               cause=_digits_cause(bw, 2, "; the thesis says 'approximately' (13 Hz: 3.8 %): 5 %")),
             ReproductionRecord("4.4.1", row, "sigma_w", m.sigma_w, sigma, "m",
-                               "√S_nw·‖T̄‖₂, √S_nw = 7.9 pm/√Hz, standard H2 norm (the thesis' formula)", 0.02),
+                               "√S_nw·‖T̄‖₂, √S_nw = 7.9 pm/√Hz, standard H2 norm (the thesis' formula)", 0.02,
+                               cause=_digits_cause(sigma, 2, ": 2 %")),
             ReproductionRecord("(4.21)", row, "robust_norm", float(m.robust_4_21 or math.nan), None, "-",
                                "‖δ_w T̄‖∞ with our stated over-bounding weight (fig. 4.3 gives no numbers); "
                                "the thesis: optimal satisfies (4.21), nominal does not"),
@@ -153,9 +169,14 @@ def table_4_3(quick: bool = True) -> list[ReproductionRecord]:
     nominal = criterion_4_9(rc_frequency_data(tuned, loop))
     j_thesis = wt_cost(rc_frequency_data(RepetitiveParams(period_s=0.005), loop, uncertainty=weight))
     note = WEIGHT_NOTE + "; the (4.22) valley is long and flat (fig. 4.10)"
+    excess = 100 * (j_thesis / j_t - 1)
+    cause = (f"an unstated thesis input, the over-bounding weight of fig. 4.3 (ours assumed, analysis_ch4."
+             f"OverboundingWeight): along the flat (4.22) valley the thesis' point costs {excess:.2g} "
+             "% more than ours with our weight; two printed digits of 0.45 (1.1 %): 5 %")
     return [
-        ReproductionRecord("4.3", "ω_Q = 2π·2000", "wt_gain", k_t, 0.45, "-", note, 0.05, extra={"cost": j_t}),
-        ReproductionRecord("4.3", "ω_Q = 2π·2000", "wt_cutoff_hz", f_t, 580.0, "Hz", note, 0.05),
+        ReproductionRecord("4.3", "ω_Q = 2π·2000", "wt_gain", k_t, 0.45, "-", note, 0.05, extra={"cost": j_t},
+                           cause=cause),
+        ReproductionRecord("4.3", "ω_Q = 2π·2000", "wt_cutoff_hz", f_t, 580.0, "Hz", note, 0.05, cause=cause),
         ReproductionRecord("4.3", "ω_Q = 2π·2000", "wt_cost_4_22", j_t, None, "-",
                            "J_T* < 1: robustly stable by (4.14)"),
         ReproductionRecord("4.3", "thesis (k_T, ω_T)", "wt_cost_4_22", j_thesis, None, "-",
@@ -190,6 +211,8 @@ def table_4_4(quick: bool = True) -> list[ReproductionRecord]:
             "steady-state J(τ_δ) by Parseval on the modified triangle (h = 0.947); the thesis' rises "
             "slightly faster with f_p (its triangle smoothing/finite-window J may differ)", 0.01,
             extra={"cost": cost},
+            cause="an unstated thesis input, the smoothing of its triangle and the window of J(τ_δ): the thesis' τ_δ "
+                  "rises 0.46 % from 25 to 400 Hz, ours 1.4 %; 1 %",
         ))
     return out
 
@@ -200,13 +223,17 @@ def figure_4_14(quick: bool = True) -> list[ReproductionRecord]:
     n = rc_noise(rc, pi_loop(TABLE_4_2), modified_delay_s=1.0, points_per_comb=16 if quick else 64)
     note = "√S_nw = 7.9 pm/√Hz, standard H2 norm; Table 4.2 PI, Table 4.3 RC"
     bound_note = note + "; bounds with the factor |T̄| the printed formula lacks"
+    digits = "printed digits: two (≤ 1.6 % rounding at 0.31; ≤ 3.3 % at 1.5), quadrature < 0.2 %"
     return [
-        ReproductionRecord("fig4.14", "PI", "sigma_w", n.sigma_pi, 0.31e-9, "m", note, 0.02),
-        ReproductionRecord("fig4.14", "PI + RC", "sigma_w", n.sigma_rc, 0.48e-9, "m", note, 0.02),
-        ReproductionRecord("fig4.14", "upper bound", "sigma_w", n.sigma_upper, 1.5e-9, "m", bound_note, 0.03),
-        ReproductionRecord("fig4.14", "lower bound", "sigma_w", n.sigma_lower, 0.098e-9, "m", bound_note, 0.02),
-        ReproductionRecord("fig4.14", "‖T̄‖₂ + ‖QS̄‖₂", "sigma_w", n.sigma_sum_bound, 0.90e-9, "m", note, 0.02),
-        ReproductionRecord("fig4.14", "‖Q‖₂", "sigma_w", n.sigma_q, 0.50e-9, "m", note, 0.02),
+        ReproductionRecord("fig4.14", "PI", "sigma_w", n.sigma_pi, 0.31e-9, "m", note, 0.02, cause=digits),
+        ReproductionRecord("fig4.14", "PI + RC", "sigma_w", n.sigma_rc, 0.48e-9, "m", note, 0.02, cause=digits),
+        ReproductionRecord("fig4.14", "upper bound", "sigma_w", n.sigma_upper, 1.5e-9, "m", bound_note,
+                           0.03, cause=digits),
+        ReproductionRecord("fig4.14", "lower bound", "sigma_w", n.sigma_lower, 0.098e-9, "m", bound_note,
+                           0.02, cause=digits),
+        ReproductionRecord("fig4.14", "‖T̄‖₂ + ‖QS̄‖₂", "sigma_w", n.sigma_sum_bound, 0.90e-9, "m", note,
+                           0.02, cause=digits),
+        ReproductionRecord("fig4.14", "‖Q‖₂", "sigma_w", n.sigma_q, 0.50e-9, "m", note, 0.02, cause=digits),
     ]
 
 
@@ -327,6 +354,19 @@ NOTE_4_5 = (
 )
 
 
+NOT_COMPARABLE_RC = (
+    "model mismatch that no number bounds: a converged RC leaves what is not periodic with f_p or lies beyond "
+    "Q's cut-off — here the sensor noise and quantisation of a linear one-mode stage (σ_w ≈ 0.5 nm, fig. 4.14); "
+    "the thesis' residual also holds the real stage's hysteresis, second mode and non-repetitive disturbances, "
+    "and the simulated errors come out 0.15–2× the measured ones")
+NOT_COMPARABLE_PI = (
+    "model mismatch: the PI-only error is the loop's lag on the real stage, whose gain changes by up to 80 % "
+    "with the range (fig. 4.2) while the simulated stage is linear")
+NOT_COMPARABLE_CLIPPED = (
+    "the simulated amplifier clips at ±110 V (the linear model's 0.111 µm/V needs ≈125 V for the 13.9 µm peak): "
+    "a different experiment from the thesis', whose stage had more large-signal gain (fig. 4.2)")
+
+
 def table_4_5(quick: bool = True) -> list[ReproductionRecord]:
     """Simulated Table 4.5: ME and RMSE, absolute and relative. quick: 2 rows, 25 periods."""
     rows = [TABLE_4_5_ROWS[i] for i in QUICK_ROWS] if quick else list(TABLE_4_5_ROWS)
@@ -343,11 +383,19 @@ def table_4_5(quick: bool = True) -> list[ReproductionRecord]:
         if row.frequency_hz == 200 and row.range_um == 13.5 and row.wt_gain == 0.45:
             me_note += "; printed 0.61 µm contradicts its 0.91 % of the 7.1 µm peak (0.065 µm): misplaced decimal"
         extra = {"amplifier_saturations": res.amplifier_saturations}
+        if res.amplifier_saturations:
+            reason = NOT_COMPARABLE_CLIPPED
+        elif row.tuning == "rc":
+            reason = NOT_COMPARABLE_RC + (f"; quick size: {res.periods} periods, the RC is still converging"
+                                          if quick else "")
+        else:
+            reason = NOT_COMPARABLE_PI
         out += [
-            ReproductionRecord("4.5", row.label, "me_abs", res.me, me_t * UM, "m", me_note, extra=extra),
-            ReproductionRecord("4.5", row.label, "me_rel", res.me_rel, mer_t, "%", note),
-            ReproductionRecord("4.5", row.label, "rmse_abs", res.rmse, rmse_t * UM, "m", note),
-            ReproductionRecord("4.5", row.label, "rmse_rel", res.rmse_rel, rmser_t, "%", note),
+            ReproductionRecord("4.5", row.label, "me_abs", res.me, me_t * UM, "m", me_note, extra=extra,
+                               not_comparable=reason),
+            ReproductionRecord("4.5", row.label, "me_rel", res.me_rel, mer_t, "%", note, not_comparable=reason),
+            ReproductionRecord("4.5", row.label, "rmse_abs", res.rmse, rmse_t * UM, "m", note, not_comparable=reason),
+            ReproductionRecord("4.5", row.label, "rmse_rel", res.rmse_rel, rmser_t, "%", note, not_comparable=reason),
         ]
     return out
 
