@@ -5,8 +5,10 @@ Experiment (§6.5.2): the stage (presets `table_6_1_no_payload` / `table_6_1_pay
 10 kHz pole, 100 kHz probe with sensor noise, 16-bit PCI-6221 converters) runs at 40 kHz under the
 MRAC of `nanopos_ident.laws.mrac` (Table 6.2 tuning, integral adaptive law with κ_f = 2,
 α₀ = 0.001, Γ = diag(5e6, 5e1, 5e7) (µm units), pre-filter (6.6)) tracking a 50 Hz, 3 µm triangle.
-The adaptive law starts from the Table 6.1 no-payload values; the payload is attached at 5 s of
-10 s (fig. 6.8; quick: 0.8 s of 1.6 s). Table 6.3: case 1) is the mean of the estimates over the
+The adaptive law starts from wrong estimates, `START_FACTORS` × the Table 6.1 no-payload values
+(b₀ −30 %, a₁ −50 %, a₀ −20 %: the thesis gives no θ₀ for chapter 6), so fig. 6.8's records show
+the convergence and, after the payload is attached at 5 s of 10 s (quick: 0.8 s of 1.6 s), the
+re-convergence, with settling times. Table 6.3: case 1) is the mean of the estimates over the
 last 40 % before the payload goes on, case 2) over the last 40 % of the run, case 3) a separate
 run with the payload and a 6 µm triangle; the tracking errors are taken over the last 10
 periods of each window (quick: 5).
@@ -16,7 +18,8 @@ gain, one mode only), so b₀ and a₀ converge close to the stage's true Table 
 of the thesis' biased asymptotes (b₀ up to +20 %), and case 3) equals case 2) in the estimates.
 a₁ comes out about twice the true value (≈ 265 vs 131 1/s): the regressor models W_r W_a only,
 and the stage's 10 kHz amplifier pole (4° of lag at 740 Hz) reads as damping — without the
-amplifier and sensor poles the same run gives a₁ ≈ 130 1/s. (The thesis' case 1) shows a₁ = 297.)
+amplifier pole (`simulate(..., amplifier_pole=False)`, the '…, amplifier pole dropped' records of
+fig. 6.8) the same run gives a₁ ≈ 130 1/s. (The thesis' case 1) shows a₁ = 297.)
 After the payload goes on the estimates settle with the forgetting time 1/κ_f = 0.5 s, so the
 quick run's case 2) window is not fully settled (a₀ within ~3 %).
 The tracking error r − y_m of a loop with T = W_m (900 Hz, 7th order) is dominated by the
@@ -76,6 +79,11 @@ THESIS_TABLE_6_3: dict[str, dict[str, float | None]] = {
 CASES = {"1": ("no_payload", 3e-6), "2": ("payload", 3e-6), "3": ("payload", 6e-6)}
 CASE_LABEL = {"1": "1) no payload, 3 µm", "2": "2) payload, 3 µm", "3": "3) payload, 6 µm"}
 NOMINAL_BANDWIDTH_HZ = 150.0  # fig. 6.4: "the expected bandwidth is approximately 150 Hz"
+# source: assumed, not in the thesis — ch. 6 gives no initial estimate θ₀ (§5.4.3's θ₀ is for the ch. 5
+# stage and, 4.7x low in b₀, drives this loop to its command limit): θ₀ = these factors × Table 6.1
+# no payload, wrong enough that fig. 6.8's records show the adaptive law learning
+START_FACTORS = (0.7, 0.5, 0.8)  # b₀, a₁, a₀
+SETTLING_BAND = 0.05  # settled: within ±5 % of the stage's true b₀, a₀ (Table 6.1) to the phase's end
 
 NOTE_ESTIMATE = (
     "linear one-mode simulated stage (truth = Table 6.1): estimates approach Table 6.1, not the thesis' "
@@ -121,15 +129,27 @@ def simulate(
     payload_on_s: float | None = None,
     seed: int = 0,
     params: MracParams | None = None,
+    amplifier_pole: bool = True,
 ) -> MracRun:
     """Run the MRAC on the SimulatedStage through the loop executor (sample cycle of ARCHITECTURE.md).
 
     The payload goes on at the first frame boundary at or after `payload_on_s` (§6.5.2: "after
     approximately 5 seconds"); the MRAC maps θ_p → θ̄_c every 40 samples and at every frame end.
+    Without `params` the law starts from `start_theta()` (wrong by START_FACTORS).
+    `amplifier_pole=False` drops the PDL200's 10 kHz pole from the stage (the regressor of (6.1)
+    models W_r W_a only, so that pole biases a₁; see the module docstring).
     """
-    preset = "table_6_1_payload" if initial_payload else "table_6_1_no_payload"
-    stage = SimulatedStage(preset, sample_rate_hz=FS, seed=seed)
-    law_params = params or MracParams(theta0=tuple(table_6_1_theta("no_payload")))  # type: ignore[arg-type]
+    from dataclasses import replace
+
+    from nanopos_plant.models.presets import get_preset
+
+    preset = get_preset("table_6_1_payload" if initial_payload else "table_6_1_no_payload")
+    config = preset.config
+    if not amplifier_pole:
+        chain = config.chain
+        config = replace(config, chain=replace(chain, amplifier=replace(chain.amplifier, bandwidth_hz=None)))
+    stage = SimulatedStage(config, sample_rate_hz=FS, seed=seed)
+    law_params = params or MracParams(theta0=start_theta())
     law = ModelReferenceAdaptiveControl(law_params, FS)
     trajectory = ModifiedTriangle(amplitude, REFERENCE_HZ, FS, linear_fraction=1.0)  # plain triangle
     loop = ClosedLoop(stage, trajectory, feedback=[law], frame_size=FRAME)
@@ -158,11 +178,31 @@ def simulate(
     )
 
 
+def start_theta() -> tuple[float, float, float]:
+    """θ₀ of the reproduction: START_FACTORS × the Table 6.1 no-payload θ_p (b₀, a₁, a₀), SI."""
+    b0, a1, a0 = (float(f * v) for f, v in zip(START_FACTORS, table_6_1_theta("no_payload"), strict=True))
+    return b0, a1, a0
+
+
 @functools.lru_cache(maxsize=4)
-def payload_run(quick: bool = True, seed: int = 0) -> MracRun:
+def payload_run(quick: bool = True, seed: int = 0, amplifier_pole: bool = True) -> MracRun:
     """The fig. 6.8 run: no payload, payload attached half-way, 3 µm 50 Hz triangle."""
     duration, t_on = sizes(quick)
-    return simulate(duration, 3e-6, initial_payload=False, payload_on_s=t_on, seed=seed)
+    return simulate(duration, 3e-6, initial_payload=False, payload_on_s=t_on, seed=seed,
+                    amplifier_pole=amplifier_pole)
+
+
+def settling_time(run: MracRun, index: int, truth: float, t_start: float, t_end: float,
+                  band: float = SETTLING_BAND) -> float:
+    """Seconds from `t_start` until estimate `index` (0 b₀, 1 a₁, 2 a₀) is within ±band of `truth`
+    and stays there to `t_end` (frame resolution, 25 ms); NaN if it is outside at the end."""
+    sel = (run.time > t_start) & (run.time <= t_end)
+    t, outside = run.time[sel], np.abs(run.theta[sel, index] / truth - 1.0) > band
+    if outside.size == 0 or outside[-1]:
+        return math.nan
+    last_out = np.flatnonzero(outside)
+    first_in = 0 if last_out.size == 0 else int(last_out[-1]) + 1
+    return float(t[first_in] - t_start)
 
 
 @functools.lru_cache(maxsize=4)
@@ -197,6 +237,9 @@ def tracking_errors(run: MracRun, t_end: float, periods: int) -> dict[str, float
         "max_error_relative": 100.0 * float(np.max(np.abs(e))) / float(np.max(np.abs(r))),
         "model_following_rmse": float(np.sqrt(np.mean(e_m**2))),
         "model_following_max_error": float(np.max(np.abs(e_m))),
+        # r − W_m r: what any loop with T = W_m leaves of r (the lag bound of the module docstring)
+        "lag_bound_rmse": float(np.sqrt(np.mean((r - ym) ** 2))),
+        "lag_bound_max_error": float(np.max(np.abs(r - ym))),
     }
 
 
@@ -243,10 +286,21 @@ def table_6_3(quick: bool = True) -> list[ReproductionRecord]:
                 extra["model_following_rmse"] = values["model_following_rmse"]
             if q == "max_error":
                 extra["model_following_max_error"] = values["model_following_max_error"]
+            if is_error:
+                bound = values["lag_bound_max_error" if q.startswith("max") else "lag_bound_rmse"]
+                bound_text = (f"{bound / UM:.3g} µm" if not q.endswith("relative") else
+                              f"{100 * bound / values['rmse' if q == 'rmse_relative' else 'max_error']:.3g} % of ours")
+                other = (f"a different error: any loop with T = W_m(900 Hz) leaves r − W_m r of r − y_m, "
+                         f"{bound_text} here (computed on the run's r), so the thesis' smaller value must "
+                         "measure another error (likely y_m − W_m r, ours in extra)")
+            else:
+                other = ("the thesis' asymptotes are biased by its real stage (hysteresis, amplitude-dependent gain: "
+                         "case 3's a1 = −95 1/s is negative damping, which no passive linear stage gives); the "
+                         "simulated stage's truth is Table 6.1 and the estimates are compared with it in '6.8'")
             records.append(ReproductionRecord(
                 table="6.3", row=CASE_LABEL[case], quantity=q, ours=float(values[q]), thesis=thesis[q],
                 unit=UNITS[q], note=(NOTE_ERROR if is_error else NOTE_ESTIMATE) + (" (quick size)" if quick else ""),
-                extra=extra,
+                extra=extra, not_comparable=other,
             ))
     return records
 
@@ -282,7 +336,10 @@ def figure_6_4(quick: bool = True) -> list[ReproductionRecord]:
         records.append(ReproductionRecord(
             table="6.4", row=f"MRC nominal, Table 6.1 {config.replace('_', ' ')}", quantity="bandwidth_hz",
             ours=bw_y, thesis=NOMINAL_BANDWIDTH_HZ if config == "payload" else None, unit="Hz",
-            note="E from r to r - y_m; thesis: 'approximately 150 Hz' read from fig. 6.4", tolerance=0.1,
+            note="E from r to r - y_m; thesis: 'approximately 150 Hz' read from fig. 6.4",
+            tolerance=0.1 if config == "payload" else None,
+            cause="printed digits: 'approximately 150 Hz', a round number read off fig. 6.4 (to the nearest "
+                  "10 Hz at best, 3.3 %, and the word 'approximately'): 10 %" if config == "payload" else "",
             extra={"bandwidth_r_to_w_hz": bw_w, "bandwidth_r_to_w_with_instrumentation_hz": full.bandwidth_hz,
                    "stable_with_instrumentation": float(full.stable), "peak_t_db": full.peak_t_db},
         ))
@@ -290,24 +347,68 @@ def figure_6_4(quick: bool = True) -> list[ReproductionRecord]:
 
 
 def figure_6_8_records(quick: bool = True) -> list[ReproductionRecord]:
-    """Fig. 6.8: the estimates track the payload change; end-of-phase estimates vs Table 6.1.
+    """Fig. 6.8: convergence from the wrong start, re-convergence after the payload goes on.
 
-    `extra` of the first record holds the 40 Hz traces (time, b0, a1, a0, payload_on_s)."""
-    run = payload_run(quick)
+    Per phase: the end-of-phase estimates against Table 6.1 (the simulated stage's truth), with and
+    without the amplifier pole, and the settling times of b₀, a₀. `extra` of the first record holds
+    the 40 Hz traces (time, b0, a1, a0, payload_on_s, status) and θ₀."""
+    run, no_pole = payload_run(quick), payload_run(quick, amplifier_pole=False)
     duration, t_on = sizes(quick)
+    t_on = run.payload_on_s if run.payload_on_s is not None else t_on
     records = []
-    windows = (("no_payload", (0.6 * t_on, t_on)), ("payload", (t_on + 0.6 * (duration - t_on), duration)))
-    for config, (t0, t1) in windows:
-        theta = window_mean(run, t0, t1)
-        for i, q in enumerate(("b0", "a1", "a0")):
+    phases = (("no_payload", 0.0, t_on), ("payload", t_on, duration))
+    for config, start, end in phases:
+        window = (start + 0.6 * (end - start), end)
+        label = config.replace("_", " ")
+        f0 = THESIS_TABLE_6_1[config]["f0_hz"]
+        lag_amplifier, lag_probe = math.atan(f0 / 10e3), math.atan(f0 / 100e3)  # rad at the resonance
+        a1_with, a1_without = (float(window_mean(this, *window)[1]) for this in (run, no_pole))
+        # a₁'s bias grows with the unmodelled lag at the resonance: the amplifier's (4°) doubles a₁, so the
+        # 100 kHz probe pole left in (a tenth of that lag) adds a tenth of that bias
+        probe_bias = (a1_with - a1_without) * lag_probe / lag_amplifier
+        for pole, this in (("", run), (", amplifier pole dropped", no_pole)):
+            theta = window_mean(this, *window)
+            for i, q in enumerate(("b0", "a1", "a0")):
+                truth = THESIS_TABLE_6_1[config][q]
+                sel = (this.time > window[0]) & (this.time <= window[1])
+                trace = this.theta[sel, i]
+                drift = abs(float(trace[-1] - trace[0])) / truth  # still settling across the window
+                jitter = float(np.std(trace)) / truth
+                tol, cause, other = None, "", ""
+                if q == "a1" and not pole:
+                    other = (f"biased by the stage's 10 kHz amplifier pole, which the regressor of (6.1) does not "
+                             f"model (W_r W_a only): its lag at the resonance, atan({f0:g}/10000) = "
+                             f"{math.degrees(lag_amplifier):.1f}°, reads as damping; with the pole dropped the same "
+                             "run gives the record '…, amplifier pole dropped'")
+                elif q == "a1":
+                    tol = 0.02 + abs(probe_bias) / truth + drift + 3.0 * jitter
+                    cause = (f"model mismatch: the 100 kHz probe pole stays in, {math.degrees(lag_probe):.2f}° of lag, "
+                             f"a tenth of the amplifier's, so a tenth of its a1 bias: {probe_bias:.3g} 1/s "
+                             f"({100 * probe_bias / truth:.2g} %, computed from the two runs); the estimate drifts "
+                             f"{100 * drift:.2g} % across the window and fluctuates {100 * jitter:.2g} % RMS (3σ); "
+                             "plus 2 %")
+                else:
+                    tol = 0.02 + drift + 3.0 * jitter
+                    cause = (f"settling: the estimate still moves {100 * drift:.2g} % across the averaging window and "
+                             f"fluctuates {100 * jitter:.2g} % RMS (3σ) (computed from the trace), plus 2 % for the "
+                             "unmodelled amplifier/probe poles")
+                records.append(ReproductionRecord(
+                    table="6.8", row=f"estimate, {label}{pole}", quantity=q, ours=float(theta[i]),
+                    thesis=truth, unit=UNITS[q],
+                    note=(f"mean over {window[0]:.2f}–{window[1]:.2f} s vs Table 6.1 (the simulated stage's truth); "
+                          "fig. 6.8 prints no numbers"), tolerance=tol, cause=cause, not_comparable=other,
+                ))
+        for i, q in ((0, "b0"), (2, "a0")):
+            t_settle = settling_time(run, i, THESIS_TABLE_6_1[config][q], start, end)
+            what = "from the wrong start θ₀" if config == "no_payload" else "after the payload went on"
             records.append(ReproductionRecord(
-                table="6.8", row=f"estimate, {config.replace('_', ' ')}", quantity=q, ours=float(theta[i]),
-                thesis=THESIS_TABLE_6_1[config][q], unit=UNITS[q],
-                note="Table 6.1 value (the simulated stage's truth); fig. 6.8 prints no numbers", tolerance=0.1,
-            ))
+                table="6.8", row=f"settling, {label}", quantity=f"settling_time_{q}_s", ours=t_settle, thesis=None,
+                unit="s", note=(f"{what}: first frame after which {q} stays within ±{100 * SETTLING_BAND:g} % of Table "
+                                f"6.1 to {end:g} s (25 ms frames); NaN: not settled by then; the thesis states none"),
+                extra={"start_s": start, "end_s": end}))
     records[0] = ReproductionRecord(**{**records[0].__dict__, "extra": {
         "time": run.time, "b0": run.theta[:, 0], "a1": run.theta[:, 1], "a0": run.theta[:, 2],
-        "payload_on_s": run.payload_on_s, "status": run.status}})
+        "payload_on_s": run.payload_on_s, "status": run.status, "theta0": start_theta()}})
     return records
 
 
