@@ -9,6 +9,7 @@ import pytest
 from nanopos_control.reproductions.chapter3 import TABLES, THESIS_PARAMS
 from nanopos_control.tuning import FlatnessObjective, get_scheme
 from nanopos_plant.models.presets import get_preset
+from nanopos_plant.reproduction import problems, status
 
 warnings.simplefilter("ignore")
 
@@ -22,11 +23,28 @@ def test_records_within_their_stated_tolerance(table: str) -> None:
     records = TABLES[table](True)
     assert records
     for r in records:
-        print(f"{r.table} {r.row} {r.quantity}: ours {r.ours:.4g} thesis {r.thesis} ({r.rel_diff})")
-        if r.tolerance is not None:
-            assert r.rel_diff is not None and abs(r.rel_diff) <= r.tolerance, r
-        else:
-            assert r.note, r  # every record without a tolerance says why
+        print(f"{r.table} {r.row} {r.quantity}: ours {r.ours:.4g} thesis {r.thesis} ({r.rel_diff}) {status(r)}")
+    # each record within a tolerance that states its cause, or marked not comparable with the reason
+    assert problems(records) == []
+
+
+def test_tuned_tolerances_come_from_the_flatness_of_j() -> None:
+    """Table 3.4 (IFF): the tolerance is where J of (3.14) has risen by 0.1 % along k_i — computed,
+    not chosen — and the thesis' k_i (+9 % from ours) lies inside it."""
+    (record,) = TABLES["3.4"](True)
+    assert record.tolerance == pytest.approx(record.extra["flat_width"])
+    assert 0.05 < record.tolerance < 0.3 and status(record) == "ok"
+    assert "computed" in record.cause
+    # the thesis' point is within the flat region: it costs less than 0.1 % more than ours
+    assert record.extra["cost_at_thesis"] / record.extra["cost"] - 1.0 < 1e-3
+
+
+@pytest.mark.slow
+def test_ppf_parameters_lie_in_a_flat_valley_so_are_not_compared() -> None:
+    records = TABLES["3.2"](True)
+    assert problems(records) == []
+    assert {status(r) for r in records} == {"not comparable"}
+    assert all("valley" in r.not_comparable for r in records)
 
 
 def test_table_3_8_inverse_gamma_is_not_claimed() -> None:

@@ -4,6 +4,7 @@ import math
 import pytest
 
 from nanopos_control.reproductions.chapter3_tracking import ROWS, figure_3_21, plot_figure_3_21, table_3_8_tracking
+from nanopos_plant.reproduction import problems, status
 
 
 @pytest.fixture(scope="module")
@@ -11,13 +12,27 @@ def tracking():
     return {(r.row, r.quantity): r for r in table_3_8_tracking(quick=True)}
 
 
-def test_every_scheme_tracks_within_a_factor_of_two_of_the_measured_errors(tracking):
-    # The model lacks the real stage's unmodelled modes and DAC artefacts; a factor of two is
-    # what a model of this fidelity supports (the record's tolerance says the same).
+def test_tracking_records_are_marked_not_comparable_with_the_reason(tracking):
+    # issue 24 item 4: the old 100 % tolerance passed anything; no number bounds the model's mismatch
+    # with the measured stage, so the records say so instead of claiming agreement
+    assert problems(list(tracking.values())) == []
     for row in ROWS:
         for quantity in ("rmse_m", "max_error_m"):
             record = tracking[(row, quantity)]
-            assert 0.5 <= record.ours / record.thesis <= 2.0, (row, quantity, record.ours, record.thesis)
+            assert status(record) == "not comparable" and "model mismatch" in record.not_comparable
+            assert record.tolerance is None and 0.0 < record.ours < record.thesis  # below the measured ones
+
+
+def test_one_sample_of_computational_delay_costs_a_little_tracking(tracking):
+    # issue 24 item 6: one sample (10 µs at 100 kHz) is 1.4° of phase at the ~400 Hz bandwidths of
+    # Table 3.8, so the error grows, by less than 5 % (measured +0.3…+2.6 %)
+    for row in ROWS:
+        for quantity in ("rmse_m", "max_error_m"):
+            delayed = tracking[(f"{row}, 1-sample delay", quantity)]
+            undelayed = tracking[(row, quantity)].ours
+            assert delayed.extra["without_delay"] == undelayed
+            assert 0.0 < delayed.ours / undelayed - 1.0 < 0.05, (row, quantity, delayed.ours, undelayed)
+            assert f"{100 * (delayed.ours / undelayed - 1):+.1f} %" in delayed.note
 
 
 def test_iff_and_mrc_are_the_two_best_schemes_as_in_the_thesis(tracking):

@@ -9,6 +9,7 @@ import pytest
 
 from nanopos_control.reproductions import chapter4
 from nanopos_control.reproductions.chapter4 import TABLE_4_5_ROWS, TABLES, figure_4_18a, simulate_row
+from nanopos_plant.reproduction import problems, status
 
 warnings.filterwarnings("ignore", category=RuntimeWarning)
 
@@ -23,9 +24,8 @@ def test_analysis_records_agree_within_their_stated_tolerance(table: str) -> Non
     assert records
     for r in records:
         assert math.isfinite(r.ours)
-        if r.tolerance is not None:
-            assert r.note, "a tolerance needs its reason"
-            assert r.rel_diff is not None and abs(r.rel_diff) <= r.tolerance, (r.row, r.quantity, r.ours, r.thesis)
+    # within a tolerance with its cause, or not comparable with the reason; a note alone fails
+    assert problems(records) == []
 
 
 def test_simulated_rc_row_beats_the_pi_row_by_two_orders() -> None:
@@ -44,6 +44,9 @@ def test_table_4_5_quick_records_carry_thesis_values_and_notes() -> None:
     for r in records:
         assert r.thesis is not None and r.note.startswith("simulated")
         assert r.ours > 0
+        # −85…+107 % at quick size: not a tolerance but the reason (quick size: still converging)
+        assert status(r) == "not comparable" and "quick size" in r.not_comparable
+    assert problems(records) == []
 
 
 def test_figure_4_18a_writes_a_png(tmp_path: Path) -> None:
