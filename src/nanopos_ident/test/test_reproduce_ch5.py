@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nanopos_ident.reproductions import chapter5 as c5
-from nanopos_plant.reproduction import ReproductionRecord
+from nanopos_plant.reproduction import ReproductionRecord, problems, status
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +72,42 @@ def test_experiment_has_the_payload_removed_half_way(quick_run: c5.Chapter5Run) 
     assert rec.windows == ((7.5, 10.0), (17.5, 20.0))  # Δt₁, Δt₂ of §5.5.1 scaled to 20 s
     # the triangle is 1 V at the actuator scale: ≈ b₀/a₀ · 1 V ≈ 0.114 µm of displacement
     assert np.max(np.abs(rec.true_displacement[: 90_000])) == pytest.approx(0.114e-6, rel=0.1)
+
+
+# Issue 24 item 1 (its own task): the estimates from triangle-wave excitation, and RLS's b₀ from the
+# PRBS, miss the 2 % / 15 % targets at quick size. Known off, listed so that the test fails both
+# when another record goes off and when one of these comes within (then the list must shrink).
+_OFF_5_1 = {
+    "RLS, PRBS, with payload": ("b0", "dc_gain"),
+    "RLS, PRBS, without payload": ("b0", "dc_gain"),
+    "EKF, Triangle-wave, with payload": ("b0", "a1", "a0", "damping"),
+    "EKF, Triangle-wave, without payload": ("b0", "a1", "a0", "f0_hz"),
+    "RLS, Triangle-wave, with payload": ("a1", "damping"),
+    "RLS, Triangle-wave, without payload": ("b0", "a1", "a0", "f0_hz", "damping"),
+    "HEKF, Triangle-wave, with payload": ("b0", "a1", "a0", "damping"),
+    "HEKF, Triangle-wave, without payload": ("b0", "a1", "a0", "f0_hz"),
+    "IAL, Triangle-wave, with payload": ("a1", "damping"),
+    "IAL, Triangle-wave, without payload": ("b0", "a1", "a0", "damping"),
+}
+KNOWN_OFF_5_1 = frozenset((row, q) for row, quantities in _OFF_5_1.items() for q in quantities)
+
+
+def test_estimate_records_carry_tolerances_against_the_simulated_truth(quick_run: c5.Chapter5Run) -> None:
+    records = c5.TABLES["5.1"](True)
+    assert all(r.tolerance is not None and r.cause for r in records)
+    assert problems(records, KNOWN_OFF_5_1) == []
+    # PRBS with the EKFs: every estimate within 2 % (b0, a0, f0, DC gain) / 15 % (a1, ζ) of the truth
+    assert all(status(r) == "ok" for r in records if "PRBS" in r.row and "RLS" not in r.row)
+
+
+def test_rmse_records_compare_the_triangle_at_the_noise_floor(quick_run: c5.Chapter5Run) -> None:
+    records = c5.TABLES["5.2"](True)
+    assert problems(records) == []
+    for r in records:
+        if r.row.startswith("PRBS"):
+            assert status(r) == "not comparable" and "second mode" in r.not_comparable
+        elif r.thesis is not None:
+            # the tolerance is 1 − floor/thesis + 2 %, the floor being the fit with the true parameters
+            floor = next(x for x in records if x.row == r.row and x.quantity == "rmse_table_5_1").ours
+            assert r.tolerance == pytest.approx(1.0 - floor / r.thesis + 0.02)
+            assert status(r) == "ok" and r.ours >= 0.99 * floor

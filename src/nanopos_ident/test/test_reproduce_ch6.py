@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from nanopos_ident.reproductions import chapter6
+from nanopos_plant.reproduction import problems, status
 
 UM = 1e-6
 
@@ -23,30 +24,45 @@ def test_nominal_mrc_bandwidth_is_about_150_hz_fig_6_4() -> None:
     assert rec.extra["stable_with_instrumentation"] == 1.0
 
 
-def test_estimates_track_the_payload_change_fig_6_8() -> None:
+def test_estimates_learn_from_a_wrong_start_and_track_the_payload_change_fig_6_8() -> None:
     recs = chapter6.figure_6_8_records(True)
+    assert problems(recs) == []
     by = {(r.row, r.quantity): r for r in recs}
+    traces = recs[0].extra
+    truth = chapter6.table_6_1_theta("no_payload")
+    # the documented start is wrong: b0 −30 %, a1 −50 %, a0 −20 % of the stage's truth
+    assert np.asarray(traces["theta0"]) / truth == pytest.approx(chapter6.START_FACTORS)
     for config in ("no payload", "payload"):
         for q in ("b0", "a0"):
             r = by[(f"estimate, {config}", q)]
-            # linear simulated stage: b0, a0 converge to its truth; quick run leaves ~3 % unsettled
-            assert r.ours == pytest.approx(r.thesis, rel=0.05), (config, q)
+            # linear simulated stage: b0, a0 converge to its truth; the tolerance is the settling left
+            # (computed from the trace) + 2 %: quick run leaves ~3 % unsettled after the payload
+            assert status(r) == "ok" and r.tolerance < 0.1, (config, q, r.rel_diff, r.tolerance)
         a1 = by[(f"estimate, {config}", "a1")]
-        # a1 is biased upwards by the unmodelled 10 kHz amplifier pole (module docstring): 1x–3x
-        assert a1.thesis < a1.ours < 3 * a1.thesis
-    traces = recs[0].extra
+        # biased upwards by the unmodelled 10 kHz amplifier pole: ~2x, not compared but explained
+        assert status(a1) == "not comparable" and "amplifier pole" in a1.not_comparable
+        assert 1.5 * a1.thesis < a1.ours < 2.5 * a1.thesis
+        # dropping the pole removes the bias (issue: 129 vs 131); what is left is the probe pole's share
+        dropped = by[(f"estimate, {config}, amplifier pole dropped", "a1")]
+        assert status(dropped) == "ok" and abs(dropped.rel_diff) < 0.15, dropped
+    # convergence from the wrong start and re-convergence after the payload, with settling times
+    start = by[("settling, no payload", "settling_time_b0_s")].ours
+    again = by[("settling, payload", "settling_time_a0_s")].ours
+    duration, t_on = chapter6.sizes(True)
+    assert 0.0 < start < t_on and 0.0 < again < duration - t_on
     assert traces["time"].size == traces["b0"].size == traces["a0"].size
     assert np.all(np.diff(traces["time"]) == pytest.approx(1 / 40.0))  # down-sampled to 40 Hz (fig. 6.8)
     on = traces["payload_on_s"]
     before = traces["a0"][(traces["time"] > 0.6 * on) & (traces["time"] <= on)]
     after = traces["a0"][-5:]
     assert np.mean(after) < 0.9 * np.mean(before)  # the payload lowers ω0² (Table 6.1: -17 %)
-    assert set(traces["status"]) == {"ok"}
+    assert "error" not in set(traces["status"][1:])  # only the first frame (the wrong start) may warn
 
 
 def test_table_6_3_records_have_thesis_values_side_by_side() -> None:
     recs = chapter6.table_6_3(True)
     assert len(recs) == 3 * 10
+    assert problems(recs) == [] and {status(r) for r in recs} == {"not comparable"}
     by = {(r.row.split(")")[0], r.quantity): r for r in recs}
     for case in ("1", "2", "3"):
         for q in ("b0", "a1", "a0", "f0_hz", "damping", "dc_gain", "rmse", "max_error"):
@@ -58,6 +74,8 @@ def test_table_6_3_records_have_thesis_values_side_by_side() -> None:
         assert 0.35 * UM < rmse.ours < 0.6 * UM
         # the loop follows the reference model far better than it follows r
         assert rmse.extra["model_following_rmse"] < 0.1 * rmse.ours
+        # the reason given is the computed lag bound r − W_m r, which is above the thesis' value
+        assert "µm here (computed" in rmse.not_comparable
     # the 6 µm case scales the error with the amplitude (linear stage)
     assert by[("3", "rmse")].ours == pytest.approx(2 * by[("2", "rmse")].ours, rel=0.1)
     assert by[("1", "f0_hz")].ours == pytest.approx(744.0, rel=0.02)  # Table 6.1 no payload f0

@@ -22,6 +22,7 @@ quick=True runs 20 s with the change at 10 s and windows scaled alike (7.5–10 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,16 @@ NOTE_RMSE = (
     "is dominated by unmodelled modes, so only the triangle rows are comparable in size"
 )
 NOTE_PARAM = "estimate mean over the evaluation window vs Table 5.1 (the simulated stage's true mode)"
+# Tolerances of the estimates against the simulated truth (issue 24 item 1's targets): the one-mode
+# regressor omits the stage's 10 kHz amplifier and 100 kHz probe poles, whose lag at the resonance
+# (≤ 2.8°) biases the damping term most, the gain a little, the resonance least
+TOL_PARAM = {"b0": 0.02, "a0": 0.02, "f0_hz": 0.02, "dc_gain": 0.02, "a1": 0.15, "damping": 0.15}
+CAUSE_PARAM = ("model mismatch: the one-mode regressor omits the stage's 10 kHz amplifier and 100 kHz probe "
+               "poles (lag ≤ {lag:.1f}° at the resonance, read as damping): 2 % on b0, a0, f0 and the DC gain, "
+               "15 % on a1 and ζ, whose parameter sensitivity is small (§5.3)")
+NOT_COMPARABLE_PRBS = (
+    "model mismatch: the thesis' PRBS RMSE (20–97 nm) is dominated by the real stage's second mode and "
+    "input-dependent parameters, which the one-mode simulated stage does not have")
 
 
 @dataclass(frozen=True)
@@ -167,12 +178,25 @@ def table_5_2(quick: bool = True) -> list[ReproductionRecord]:
                 fit = r.reference_fits[(exc, cfg)]
             else:
                 fit = r.results[(exc, method)].windows[w_index]
+            thesis = thesis_row.get(method)
+            tol, cause, other = None, "", ""
+            if exc == "prbs":
+                other = NOT_COMPARABLE_PRBS
+            elif thesis is not None:
+                # noise floor: the thesis' RMSE is its 1.26 nm noise ⊕ its model error; ours cannot go below
+                # our own floor, the fit with the true parameters (noise and the unmodelled poles)
+                floor = r.reference_fits[(exc, cfg)].rmse_m / NM
+                tol = 1.0 - floor / thesis + 0.02
+                cause = (f"noise floor: ours sits at the simulated floor {floor:.3g} nm (the true parameters' fit), "
+                         f"the thesis' {thesis:g} nm is its {NOISE_RMS_THESIS_NM:g} nm noise plus its model error, "
+                         f"so ours may lie up to 1 − {floor:.3g}/{thesis:g} below, plus 2 % for the window")
             records.append(ReproductionRecord(
                 table="5.2", row=row, quantity=f"rmse_{method}", ours=fit.rmse_m / NM,
-                thesis=thesis_row.get(method), unit="nm",
+                thesis=thesis, unit="nm",
                 note=NOTE_RMSE + ("; IAL not in the thesis" if method == "ial" else "")
                 + ("; quick run: 20 s" if quick else ""),
                 extra={"window_s": (fit.start_s, fit.stop_s), "measured_rms_nm": fit.measured_rms_m / NM},
+                tolerance=tol, cause=cause, not_comparable=other,
             ))
     return records
 
@@ -190,11 +214,14 @@ def table_5_1_estimates(quick: bool = True) -> list[ReproductionRecord]:
                           "damping": est.damping, "dc_gain": est.dc_gain}
                 units = {"b0": "m/(s²V)", "a1": "1/s", "a0": "1/s²", "f0_hz": "Hz", "damping": "",
                          "dc_gain": "m/V"}
+                lag = math.degrees(math.atan(THESIS_TABLE_5_1[cfg]["f0_hz"] / 10e3)
+                                   + math.atan(THESIS_TABLE_5_1[cfg]["f0_hz"] / 100e3))
                 for q, v in values.items():
                     records.append(ReproductionRecord(
                         table="5.1", row=f"{METHOD_LABEL[method]}, {EXCITATION_LABEL[exc]}, {CONFIG_LABEL[cfg]}",
                         quantity=q, ours=float(v), thesis=THESIS_TABLE_5_1[cfg][q], unit=units[q],
                         note=NOTE_PARAM + (f"; status {res.status.level}" if not res.status.ok else ""),
+                        tolerance=TOL_PARAM[q], cause=CAUSE_PARAM.format(lag=lag),
                     ))
     return records
 
