@@ -291,10 +291,12 @@ class OverboundingWeight:
     at 2 kHz where the model stops fitting the data (fig. 4.1), rising to 40 dB (ρ = 10).
     """
 
-    low_gain: float = 0.8  # δ₀
-    low_corner_hz: float = 250.0  # ω_l/2π
-    high_crossover_hz: float = 2000.0  # ω_h/2π, |high part| = 1 there
-    high_ratio: float = 10.0  # ρ: the high part levels off at ρ² above ρ ω_h
+    # source: assumed, not in the thesis — fig. 4.3 draws the weight without numbers (Table 4.3 depends on it);
+    # each value read from the text as the class docstring says
+    low_gain: float = 0.8  # δ₀: the 80 % gain change of fig. 4.2
+    low_corner_hz: float = 250.0  # ω_l/2π: faded to ≈ 0.3 at the 704 Hz resonance (§4.2.2)
+    high_crossover_hz: float = 2000.0  # ω_h/2π, |high part| = 1 there (the model leaves the data, fig. 4.1)
+    high_ratio: float = 10.0  # ρ: the high part levels off at ρ² (40 dB) above ρ ω_h
 
     def validated(self) -> OverboundingWeight:
         """Return self, or raise ValueError naming the bad field."""

@@ -105,7 +105,7 @@ class ClosedLoop:
         trajectory: Trajectory,
         feedforward: Sequence[Any] = (),
         feedback: Sequence[Any] = (),
-        computational_delay: int = 0,
+        computational_delay: int = 0,  # source: assumed, not in the thesis: zero I/O latency
         frame_size: int = 100,
         compiled: bool = True,
     ) -> None:

@@ -140,6 +140,9 @@ def ch_stage(table_set: str) -> ColemanHodgdon:
     return ColemanHodgdon(table_2_1_params(table_set).with_linear_gain(stage_gain()))
 
 
+# source: assumed, not in the thesis — the Preisach plane of the mismatch runs: 30 levels (App. C.3 gives the
+# model, not a discretisation), fitted (C.7) to the 5 µm CH set up to 1.1 × the row's amplitude
+PREISACH_LEVELS = 30
 _PREISACH_CACHE: dict[float, PreisachParams] = {}
 
 
@@ -149,7 +152,7 @@ def preisach_params(amplitude: float) -> PreisachParams:
     any CH set (model mismatch), with levels fine enough for the row's range."""
     if amplitude not in _PREISACH_CACHE:
         ch = table_2_1_params(START_SET).with_linear_gain(stage_gain())
-        _PREISACH_CACHE[amplitude] = fit_to_coleman_hodgdon(ch, 1.1 * amplitude / ch.gain, levels=30)
+        _PREISACH_CACHE[amplitude] = fit_to_coleman_hodgdon(ch, 1.1 * amplitude / ch.gain, levels=PREISACH_LEVELS)
     return _PREISACH_CACHE[amplitude]
 
 

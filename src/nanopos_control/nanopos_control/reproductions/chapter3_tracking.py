@@ -59,11 +59,16 @@ class TrackingRun:
     displacement: np.ndarray
 
 
+# source: assumed, not in the thesis — the Table 3.1 stage's hysteresis is not identified in ch. 3; the
+# 5.0 µm @ 5.0 Hz row of Table 2.1 (the same kind of actuator) is moved onto it by `on_stage`
+TRACKING_HYSTERESIS_SET = "5um_5hz"
+
+
 def full_stage(seed: int = 1) -> SimulatedStage:
     """The Table 3.1 stage with hysteresis, noise and quantisation (the preset's chain)."""
     preset = get_preset("table_3_1")
     stage = SimulatedStage(preset, sample_rate_hz=FS, seed=seed)
-    hysteresis = table_2_1_params("5um_5hz").on_stage(preset.model.dc_gain())
+    hysteresis = table_2_1_params(TRACKING_HYSTERESIS_SET).on_stage(preset.model.dc_gain())
     stage.set_input_nonlinearities([ColemanHodgdon(hysteresis)])
     return stage
 

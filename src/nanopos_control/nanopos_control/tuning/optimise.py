@@ -38,6 +38,7 @@ FloatArray = NDArray[np.float64]
 INFEASIBLE = 1e3  # penalty floor: far above any J on a 300-point grid (J ≤ √300 ≈ 17 for |T| ≤ 2)
 
 
+# source: assumed, not in the thesis — the frequency grid of J (3.14): 300 log points, 1 Hz to fs/2
 def cost_frequencies_hz(sample_rate_hz: float, points: int = 300) -> FloatArray:
     """The grid of J (3.14): log-spaced, 1 Hz to fs/2 (our choice; the thesis states none)."""
     return np.logspace(0.0, math.log10(sample_rate_hz / 2.0), points)

@@ -94,7 +94,7 @@ class MracParams:
     adaptive_gain_thesis: tuple[float, float, float] = (5e6, 5e1, 5e7)  # Γ, thesis' µm units, §6.4.2
     forgetting_factor: float = 2.0  # κ_f, 1/s (D.5), §6.4.2
     alpha0: float = 1e-3  # α_0 of (D.6), thesis' µm units, §6.4.2
-    prefilter_order: int = 3  # Butterworth order of each band-pass of (6.6) (not printed)
+    prefilter_order: int = 3  # source: assumed, not in the thesis: the band-pass order of (6.6) is not printed
     band2_gain: float = 0.01  # k_2 of (6.6)
     bounds: ParameterBounds | None = None  # projection box for θ_p; None → `default_bounds(theta0)`
     adaptive: bool = True  # False: fixed-parameter MRC with θ_p = theta0
