@@ -188,7 +188,7 @@ def _tuned_table(row: str, quick: bool) -> list[ReproductionRecord]:
         note = f"(3.15) by grid + Nelder–Mead on 300 log points 1 Hz–50 kHz; {result.seconds:.1f} s"
         if row in TUNING_NOTES:
             note = TUNING_NOTES[row] + " " + note
-        tol = max(TOL_TUNED_PRINTED, widths[name])
+        tol: float | None = max(TOL_TUNED_PRINTED, widths[name])
         cause = (f"an unstated thesis input, its optimum's resolution: J rises by {100 * FLAT_J:g} % "
                  f"(assumed resolution) {100 * widths[name]:.2g} % away along {name} (computed), "
                  f"or three printed digits (0.5 %)")
