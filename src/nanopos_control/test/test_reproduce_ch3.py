@@ -61,3 +61,15 @@ def test_ppf_optimum_differs_but_thesis_point_is_no_flatter() -> None:
     j_ours, j_thesis = objective(ours), objective(THESIS_PARAMS["PPF"])
     assert j_ours <= j_thesis  # our optimum is at least as flat by (3.14)
     assert j_thesis <= 1.005 * j_ours  # … and the thesis' point is within 0.5 %: J is flat there
+
+
+def test_one_sample_of_computational_delay_in_table_3_8() -> None:
+    """Issue 24 item 6: a one-sample delay (10 µs, e^{-sT} by Padé) leaves every Table 3.8 loop stable
+    and costs bandwidth (its phase lag at ~400 Hz is 1.4°): BW falls by a few percent, |T| peaks higher."""
+    records = {(r.row, r.quantity): r for r in TABLES["3.8"](True)}
+    for row in ("PPF", "IRC", "IFF", "PSD", "DI", "MRC"):
+        bw = records[(f"{row}, 1-sample delay", "bandwidth_hz")]
+        assert bw.extra["stable"] == 1.0 and status(bw) == "not comparable"
+        assert bw.extra["without_delay"] == records[(row, "bandwidth_hz")].ours
+        assert -0.06 < bw.extra["relative_change"] < 0.0, (row, bw.extra["relative_change"])
+        assert bw.extra["peak_t_db"] > bw.extra["peak_t_db_without_delay"]

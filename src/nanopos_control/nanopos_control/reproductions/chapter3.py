@@ -92,6 +92,24 @@ def thesis_law(row: str) -> Any:
     raise ValueError(f"unknown Table 3.8 row {row!r}")
 
 
+def with_input_delay(plant: Any, delay_s: float, order: int = 3) -> Any:
+    """`plant` (a LoopPlant) with e^{−s·delay_s} on its control input u (Padé of `order`): the
+    computational delay of one sample when delay_s = 1/fs (d_u and the noise inputs are not delayed)."""
+    from dataclasses import replace
+
+    import control
+
+    num, den = control.pade(delay_s, order)
+    ones = [control.ss([], [], [], [[1.0]]) for _ in range(plant.system.ninputs - 1)]
+    block = control.append(control.ss(control.tf(num, den)), *ones)
+    delayed = control.series(block, plant.system)
+    system = control.ss(delayed.A, delayed.B, delayed.C, delayed.D, inputs=list(plant.system.input_labels),
+                        outputs=list(plant.system.output_labels), name=plant.name)
+    rebuild = None if plant.rebuild is None else (
+        lambda new: with_input_delay(plant.rebuild(new), delay_s, order))
+    return replace(plant, system=system, rebuild=rebuild)
+
+
 def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
     """BW of E, ‖N‖₂ and ‖D‖∞ of every scheme at the thesis' parameters (Table 3.8)."""
     records: list[ReproductionRecord] = []
@@ -102,7 +120,9 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            m = loop_measures(law, loop_plant(PRESET, include_instrumentation=False))
+            plant = loop_plant(PRESET, include_instrumentation=False)
+            m = loop_measures(law, plant)
+            delayed = loop_measures(law, with_input_delay(plant, 1.0 / FS))
         if row == "MRC":  # issue 24 item 5: the readings of App. E are tabulated elsewhere
             note, tol, cause, other = "", None, "", NOTE_MRC.removeprefix("differs: ")
         else:
@@ -115,6 +135,16 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
             ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note, tol,
                                cause=cause, not_comparable=other),
         ]
+        for quantity, unit in (("bandwidth_hz", "Hz"), ("h2_noise", "√Hz"), ("hinf_disturbance", "m/V")):
+            value, undelayed = getattr(delayed, quantity), getattr(m, quantity)
+            records.append(ReproductionRecord(
+                "3.8", f"{row}, 1-sample delay", quantity, value, None, unit,
+                f"the same loop with one sample (10 µs) of computational delay on u (3rd-order Padé): "
+                f"{100 * (value / undelayed - 1):+.2f} % against no delay",
+                extra={"without_delay": undelayed, "relative_change": value / undelayed - 1,
+                       "stable": float(delayed.stable), "peak_t_db": delayed.peak_t_db,
+                       "peak_t_db_without_delay": m.peak_t_db},
+                not_comparable="the thesis states no I/O latency; this is the effect of one sample of it"))
         records.append(
             ReproductionRecord(
                 "3.8", row, "inverse_gamma_s", math.nan, inv_gamma, "",
