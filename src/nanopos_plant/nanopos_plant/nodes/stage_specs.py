@@ -32,8 +32,9 @@ def base_specs() -> list[ParameterSpec]:
         ParameterSpec("seed", 0, "seed of every noise stream (converter ENOB noise, sensor, force)", "",
                       0, 2**31 - 1, read_only=True),
         ParameterSpec("frame_size", 100, "samples per published frame N", "samples", 1, 100000, read_only=True),
+        # default: presets.COMPUTATIONAL_DELAY_SAMPLES (source: assumed, not in the thesis)
         ParameterSpec("computational_delay", COMPUTATIONAL_DELAY_SAMPLES, "the DAC gets u_{k-1} instead of u_k "
-                      "(0 or 1 sample; default 0: assumed, the thesis states no I/O latency)",
+                      "(0 or 1 sample)",
                       "samples", 0, 1, read_only=True),
         ParameterSpec("duration_s", 0.0, "distributed mode: stop after this much simulated time (0 = run "
                       "until stopped)", "s", 0.0, 1e6),
@@ -55,12 +56,12 @@ def base_specs() -> list[ParameterSpec]:
         ParameterSpec("stuck_voltage_span_v", 1.0, "stuck-sensor detection: the applied voltage must move by more "
                       "than this within the window", "V", 1e-6, 1e4),
         ParameterSpec("creep_enabled", False, "linear creep model (C.4) as input disturbance d_u"),
-        ParameterSpec("creep_fractions", list(CREEP_FRACTIONS), "final relative creep k_0/k_i of each element "
-                      "(C.4); default assumed, the thesis gives no numbers for these stages; 0: an element without "
-                      "creep", "-",
+        # defaults: presets.CREEP_FRACTIONS, CREEP_TIME_CONSTANTS_S (source: assumed, not in the thesis)
+        ParameterSpec("creep_fractions", list(CREEP_FRACTIONS), "final relative creep k_0/k_i of each element (C.4); "
+                      "choice, the thesis gives no numbers for these stages; 0: an element without creep", "-",
                       0.0, 10.0, max_length=MAX_CREEP_ELEMENTS),
         ParameterSpec("creep_time_constants_s", list(CREEP_TIME_CONSTANTS_S), "time constant d_i/k_i of each "
-                      "creep element (C.4); default assumed, not in the thesis",
+                      "creep element (C.4)",
                       "s", 1e-6, 1e6, max_length=MAX_CREEP_ELEMENTS),
     ]
 
