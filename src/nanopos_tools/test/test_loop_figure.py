@@ -85,8 +85,8 @@ def test_loop_says_where_each_value_came_from_and_what_it_did_not_use(tmp_path: 
     assert "integral_gain                5e+10  (" + str(params) + ")" in shown.stdout
     assert "filter_cutoff_hz             2000  (--set)" in shown.stdout
     assert "axis is not a parameter of the di law: not used" in shown.stderr
-    started = _nanopos("loop", "irc", "--json")
-    assert set(json.loads(started.stdout)["sources"].values()) == {"the tuner's starting value on table_3_1"}
+    started = _nanopos("loop", "irc", "--json")  # nothing given: the node's declared defaults (Table 3.3)
+    assert set(json.loads(started.stdout)["sources"].values()) == {"irc_controller's default on table_3_1"}
     unstable = json.loads(_nanopos("loop", "di", "--set", "integral_gain=5e12", "--json").stdout)
     assert unstable["measures"]["stable"] is False and unstable["measures"]["bandwidth_hz"] is None
     assert math.isfinite(unstable["measures"]["max_pole_real"]) and unstable["measures"]["max_pole_real"] > 0

@@ -20,8 +20,11 @@ _WHERE = {
 
 
 def scheme_names() -> tuple[str, ...]:
-    """Names accepted by `get_scheme` and `tune` (the registry checks it lists exactly these)."""
-    return TUNABLE_SCHEMES
+    """Names accepted by `get_scheme` and `tune`: the schemes of nanopos_control.schemes with a tuning
+    space (a law registered after import included)."""
+    from nanopos_control.schemes import tunable_names
+
+    return tunable_names()
 
 
 def __getattr__(name: str) -> Any:

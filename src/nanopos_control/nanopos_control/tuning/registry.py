@@ -13,24 +13,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
-from nanopos_control.laws.integral import Integral, IntegralParams, integral_gain_limit
-from nanopos_control.laws.integral_force_feedback import (
-    SPLIT_FREQUENCY_HZ,
-    IntegralForceFeedback,
-    IntegralForceFeedbackParams,
-    force_scale,
-)
-from nanopos_control.laws.integral_resonant_control import (
-    IntegralResonantControl,
-    IntegralResonantControlParams,
-)
-from nanopos_control.laws.passive_shunt_damping import PassiveShuntDamping, PassiveShuntDampingParams
-from nanopos_control.laws.positive_position_feedback import (
-    PositivePositionFeedback,
-    PositivePositionFeedbackParams,
-)
-from nanopos_control.tuning.names import TUNABLE_SCHEMES
+from nanopos_control import schemes
+from nanopos_control.laws.integral import integral_gain_limit
+from nanopos_control.laws.integral_force_feedback import SPLIT_FREQUENCY_HZ, force_scale
 from nanopos_plant.models.presets import as_preset
 
 TWO_PI = 2.0 * math.pi
@@ -181,75 +166,48 @@ def _iff_space(preset: Any) -> SchemeSpace:
     )
 
 
-SCHEMES: dict[str, Scheme] = {
-    "integral": Scheme("integral", "Integral control", Integral, IntegralParams, _integral_space, "§3.4.1"),
-    "ppf": Scheme(
-        "ppf", "Positive position feedback + integral", PositivePositionFeedback,
-        PositivePositionFeedbackParams, _ppf_space, "§3.4.2",
-    ),
-    "irc": Scheme(
-        "irc", "Integral resonant control + integral", IntegralResonantControl,
-        IntegralResonantControlParams, _irc_space, "§3.4.3",
-    ),
-    "iff": Scheme(
-        "iff", "Dual-sensor integral force feedback", IntegralForceFeedback,
-        IntegralForceFeedbackParams, _iff_space, "§3.4.4",
-    ),
-    "psd": Scheme(
-        "psd", "Passive shunt damping + integral", PassiveShuntDamping, PassiveShuntDampingParams,
-        _psd_space, "§3.4.5",
-    ),
-    "di": Scheme("di", "Damping integral", DampingIntegral, DampingIntegralParams, _di_space, "§3.4.6"),
-}
+def _mrc_space(preset: Any) -> SchemeSpace:
+    from nanopos_control.laws.model_reference import truncated_dominant_mode
 
-
-def _register_mrc() -> None:
-    try:
-        from nanopos_control.laws.model_reference import (
-            ModelReferenceControl,
-            ModelReferenceParams,
-            truncated_dominant_mode,
-        )
-    except ImportError:  # pragma: no cover - the MRC module is optional
-        return
-
-    def _mrc_space(preset: Any) -> SchemeSpace:
-        p = as_preset(preset)
-        modes = p.config.active_model().modes
-        dominant = modes.index(dominant_mode(p))
-        b0, a1, a0 = truncated_dominant_mode(modes, dominant)  # (3.49)
-        f2 = math.sqrt(a0) / TWO_PI
-        top = 0.45 * float(p.sample_rate_hz)
-        return SchemeSpace(
-            (
-                Tunable("filter_cutoff_hz", 0.3 * f2, min(5.0 * f2, top), f2),
-                Tunable("reference_model_cutoff_hz", 0.1 * f2, 3.0 * f2, 0.5 * f2),
-                Tunable("observer_cutoff_hz", 0.1 * f2, 5.0 * f2, f2),
-            ),
-            {"plant_gain": b0, "plant_damping": a1, "plant_stiffness": a0},
-        )
-
-    SCHEMES["mrc"] = Scheme(
-        "mrc", "Model reference control", ModelReferenceControl, ModelReferenceParams, _mrc_space,
-        "§3.4.7", tuned_by_flatness=False,
+    p = as_preset(preset)
+    modes = p.config.active_model().modes
+    dominant = modes.index(dominant_mode(p))
+    b0, a1, a0 = truncated_dominant_mode(modes, dominant)  # (3.49)
+    f2 = math.sqrt(a0) / TWO_PI
+    top = 0.45 * float(p.sample_rate_hz)
+    return SchemeSpace(
+        (
+            Tunable("filter_cutoff_hz", 0.3 * f2, min(5.0 * f2, top), f2),
+            Tunable("reference_model_cutoff_hz", 0.1 * f2, 3.0 * f2, 0.5 * f2),
+            Tunable("observer_cutoff_hz", 0.1 * f2, 5.0 * f2, f2),
+        ),
+        {"plant_gain": b0, "plant_damping": a1, "plant_stiffness": a0},
     )
 
 
-_register_mrc()
+def scheme_of(entry: schemes.SchemeEntry) -> Scheme:
+    """The tuner's view of a registry entry (nanopos_control.schemes) that has a tuning space."""
+    return Scheme(entry.name, entry.title, entry.law_class(), entry.params_class(), entry.space_function(),
+                  entry.thesis_section, entry.tuned_by_flatness)
 
 
-if tuple(SCHEMES) != TUNABLE_SCHEMES:  # the light list the command line offers must not drift
-    raise ImportError(f"nanopos_control.tuning.names.TUNABLE_SCHEMES {TUNABLE_SCHEMES} != registry {tuple(SCHEMES)}")
+# The tunable schemes by name, from the one registry (nanopos_control.schemes); a scheme registered
+# later (a new law) is added by get_scheme on first use.
+SCHEMES: dict[str, Scheme] = {name: scheme_of(schemes.get(name)) for name in schemes.tunable_names()}
+_ENTRY_OF: dict[str, schemes.SchemeEntry] = {name: schemes.get(name) for name in SCHEMES}
 
 
 def scheme_names() -> tuple[str, ...]:
-    """Names accepted by `get_scheme` and `tune`."""
-    return tuple(SCHEMES)
+    """Names accepted by `get_scheme` and `tune` (the registry's schemes with a tuning space)."""
+    return schemes.tunable_names()
 
 
 def get_scheme(name: str) -> Scheme:
     """The scheme called `name` (see `scheme_names()`)."""
-    try:
-        return SCHEMES[name]
-    except KeyError:
-        raise ValueError(f"unknown scheme {name!r}; choose from {', '.join(SCHEMES)}") from None
+    tunable = schemes.tunable_names()
+    if name not in tunable:
+        raise ValueError(f"unknown scheme {name!r}; choose from {', '.join(tunable)}")
+    entry = schemes.get(name)
+    if _ENTRY_OF.get(name) is not entry:  # registered after import (a new law), or registered again
+        SCHEMES[name], _ENTRY_OF[name] = scheme_of(entry), entry
+    return SCHEMES[name]

@@ -5,8 +5,8 @@ Nyquist plot of L and the poles (nanopos_control.analysis.loop_figure).
 
 The law's parameters come from `--params FILE` (a ROS 2 parameter file: the section of the scheme's
 controller node, e.g. `/**/di_controller`, as `nanopos tune --write-params` and `param dump` write it)
-and `--set NAME=VALUE`; a parameter given by neither is the tuner's starting value on that stage,
-and the output says which ones those are. The plant is `--plant`, else the file's `plant_preset`,
+and `--set NAME=VALUE`; a parameter given by neither is the controller node's declared default on
+that plant (its thesis tuning, as the node would run), and the output says which ones those are. The plant is `--plant`, else the file's `plant_preset`,
 else table_3_1. File keys that are not parameters of the law (plant_preset, axis, ...) are listed
 as not used.
 """
@@ -57,14 +57,16 @@ def _file_section(path: str, node: str) -> dict[str, Any]:
 
 
 def law_values(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, str], list[str], str]:
-    """(params by name, where each came from, file keys not used, plant) for the scheme."""
-    from nanopos_control.tuning import get_scheme
-    from nanopos_tools.cli.tune import CONTROLLER_NODES, fixed_values
-    from nanopos_tools.names import unknown_message
+    """(params by name, where each came from, file keys not used, plant) for the scheme. A parameter
+    neither the file nor --set gives is the node's declared default (as the run report's designed loop,
+    `analysis.designed.node_filled_parameters`)."""
+    from nanopos_control.schemes import get, node_name
+    from nanopos_tools.analysis.designed import node_filled_parameters
+    from nanopos_tools.cli.tune import fixed_values
 
-    scheme = get_scheme(args.scheme)
-    fields = [f.name for f in dataclasses.fields(scheme.params_class)]
-    node = CONTROLLER_NODES.get(args.scheme, f"{args.scheme}_controller")
+    entry = get(args.scheme)
+    fields = entry.field_names()
+    node = node_name(args.scheme)
     from_file = _file_section(args.params, node) if args.params else {}
     plant = args.plant or str(from_file.get("plant_preset") or "table_3_1")
     values: dict[str, float] = {}
@@ -82,21 +84,16 @@ def law_values(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, st
         raise CliError(str(error).replace("--fix", "--set")) from error
     for name, value in pinned.items():
         values[name], source[name] = value, "--set"
-    missing = [name for name in fields if name not in values]
-    if missing:
-        from nanopos_plant.models.stage_file import StageFileError, resolve_plant
-
+    if any(name not in values for name in fields):
+        node_values = {k: v for k, v in from_file.items() if k not in fields and k != "plant_preset"}
         try:
-            preset = resolve_plant(plant)
-        except StageFileError as error:
+            filled, filled_source = node_filled_parameters(args.scheme, values, plant, "", node_values)
+        except ValueError as error:
             raise CliError(str(error)) from error
-        space = scheme.space(preset)
-        start = {**space.fixed, **{t.name: t.initial for t in space.tunables}}
-        for name in missing:
-            if name not in start:
-                raise CliError(unknown_message(f"{args.scheme} needs", name, fields))
-            values[name], source[name] = float(start[name]), "the tuner's starting value on " + preset.name
-    return values, source, unused, plant
+        for name in fields:
+            if name not in values:
+                values[name], source[name] = filled[name], f"{node}'s default on {plant}"
+    return {name: values[name] for name in fields}, source, unused, plant
 
 
 def run(args: argparse.Namespace) -> int:

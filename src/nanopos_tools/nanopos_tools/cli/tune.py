@@ -9,12 +9,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from nanopos_control import schemes  # the registry: standard library only
 from nanopos_tools.cli.ros import CliError
 
-# The controller node each scheme runs as (nanopos_control/nodes/<scheme>_controller_node.py).
-CONTROLLER_NODES = {"integral": "integral_controller", "ppf": "ppf_controller", "irc": "irc_controller",
-                    "iff": "iff_controller", "psd": "psd_controller", "di": "di_controller",
-                    "mrc": "mrc_controller"}
+# The controller node each built-in scheme runs as (an alias of the registry's `node.name`).
+CONTROLLER_NODES = {e.name: e.node.name for e in schemes.entries()}
 
 
 def add_parser(subparsers: Any) -> None:
@@ -116,7 +115,7 @@ def write_params_file(args: argparse.Namespace, params: dict[str, Any], cost: fl
     `--params-file`, `nanopos launch` and experiments run the loop on that plant."""
     from nanopos_tools.cli.param import dump_nodes_text  # ROS message types: only when a file is written
 
-    node = CONTROLLER_NODES.get(args.scheme, f"{args.scheme}_controller")
+    node = schemes.node_name(args.scheme)
     plant = plant_reference(args.plant)
     path = Path(args.write_params)
     note = (" (tuned on the thesis' G_w without amplifier and sensor poles: --thesis-plant)"
