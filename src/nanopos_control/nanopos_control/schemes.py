@@ -13,9 +13,9 @@ Adding a law: write its kernel module (a params dataclass with `validated()`, a 
 `Law(params, sample_rate_hz)`), then `register(SchemeEntry(...))` from a module named in the
 environment variable NANOPOS_SCHEME_MODULES (comma-separated module names, imported when the
 registry is first read) or add the entry to `_BUILT_IN` below. With `docs` (and optionally
-`defaults`) in the entry, the generic controller node (`nanopos run nanopos_control controller
---ros-args -p scheme:=NAME`) runs it; a node module of its own is needed only for more than that
-(RC's inner-law choice, the hysteresis compensator's estimates, ...).
+`defaults`) in the entry and `node=generic_node(NAME)`, the generic controller node (`nanopos run
+nanopos_control law_controller --ros-args -p scheme:=NAME`) runs it; a node module of its own is
+needed only for more than that (RC's inner-law choice, the hysteresis compensator's estimates, ...).
 """
 from __future__ import annotations
 
@@ -69,9 +69,10 @@ class SchemeEntry:
     role: str = "feedback"  # feedback | feedforward (its place in the sample cycle)
     parameter_file: str | None = None  # nanopos_bringup/config/<file>: the node's thesis values
     binding: str | None = None  # the node module's LawBinding; None: built by the generic node from below
+    # the generic node (law_controller) runs it: no node module, or one that is only ControllerNode + binding
+    generic: bool = True
     docs: Docs = field(default_factory=dict)  # generic node: field -> (description, unit, min, max)
     defaults: str | None = None  # generic node: function preset -> params (default: params_class())
-    plant_preset: str = "table_3_1"  # generic node: the chapter's stage
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -80,6 +81,8 @@ class SchemeEntry:
             raise ValueError(f"{self.name}: role must be feedback or feedforward, got {self.role!r}")
         if self.inner_law and self.composition:
             raise ValueError(f"{self.name}: a composition cannot be an inner law")
+        if self.binding is None and not self.generic:
+            raise ValueError(f"{self.name}: without a node binding only the generic node can run it (generic)")
 
     @property
     def label(self) -> str:
@@ -106,6 +109,14 @@ class SchemeEntry:
         import dataclasses
 
         return tuple(f.name for f in dataclasses.fields(self.params_class()))
+
+
+GENERIC_NODE = "law_controller"  # nanopos_control/nodes/law_controller_node.py
+
+
+def generic_node(scheme: str) -> NodeRef:
+    """The node of a law without a node module: the generic controller, named <scheme>_controller."""
+    return NodeRef("nanopos_control", GENERIC_NODE, f"{scheme}_controller")
 
 
 def type_at(path: str) -> type:
@@ -162,17 +173,17 @@ _BUILT_IN: tuple[SchemeEntry, ...] = (
            parameter_file="feedforward.yaml"),
     _entry("rc", "Plug-in repetitive control", "repetitive_loop:RepetitiveLoop:RepetitiveSettings",
            "rc_controller", "§4.3.1", "Tables 4.2-4.4 (around PI)", short="RC", composition=True, exports_c=True,
-           parameter_file="rc.yaml", binding="nanopos_control.nodes.rc_controller_node:BINDINGS"),
+           parameter_file="rc.yaml", generic=False, binding="nanopos_control.nodes.rc_controller_node:BINDINGS"),
     _entry("hysteresis", "Adaptive hysteresis compensation",
            "hysteresis_compensation:HysteresisCompensation:HysteresisCompensationParams", "hysteresis_compensator",
            "§2.3, §2.5, §2.7", "Table 2.1 (5.0 µm @ 5.0 Hz)", short="HC", role="feedforward",
-           parameter_file="hysteresis.yaml"),
+           parameter_file="hysteresis.yaml", generic=False),
     _entry("creep", "Creep compensation", "creep_compensation:CreepCompensation:CreepCompensationParams",
            "creep_compensator", "appendix C.4", "none tabulated: the stage node's creep (5 %, 1 s)", short="CC",
-           role="feedforward", parameter_file="creep.yaml"),
+           role="feedforward", parameter_file="creep.yaml", generic=False),
     _entry("mrac", "Indirect model reference adaptive control", "mrac:ModelReferenceAdaptiveControl:MracParams",
            "mrac_controller", "§6.4, appendix E.1", "Table 6.2, §6.4.2", short="MRAC", package="nanopos_ident",
-           parameter_file="mrac.yaml"),
+           parameter_file="mrac.yaml", generic=False),
 )
 
 # Nodes that run no control law but ship a parameter file too (every node of the control suite has one).
@@ -243,6 +254,11 @@ def inner_law_names() -> tuple[str, ...]:
     return names(lambda e: e.inner_law)
 
 
+def generic_names() -> tuple[str, ...]:
+    """The schemes the generic controller node (law_controller) runs."""
+    return names(lambda e: e.generic)
+
+
 def node_name(scheme: str) -> str:
     """The controller node scheme `scheme` runs as."""
     return get(scheme).node.name
@@ -254,8 +270,8 @@ def scheme_of_node(node: str) -> SchemeEntry | None:
 
 
 # -- the README's scheme table ---------------------------------------------------------------
-README_BEGIN = "<!-- scheme-table:begin (generated from nanopos_control/schemes.py by " \
-               "scripts/write_scheme_params.py; do not edit) -->"
+README_BEGIN = "<!-- scheme-table:begin -->"
+README_NOTE = "<!-- generated from nanopos_control/schemes.py by scripts/write_scheme_params.py: edit there -->"
 README_END = "<!-- scheme-table:end -->"
 
 
@@ -274,7 +290,7 @@ def readme_table() -> str:
 
 def readme_region() -> str:
     """The generated region of the README, markers included."""
-    return f"{README_BEGIN}\n{readme_table()}\n{README_END}"
+    return f"{README_BEGIN}\n{README_NOTE}\n{readme_table()}\n{README_END}"
 
 
 def replace_readme_region(text: str) -> str:

@@ -48,6 +48,7 @@ from typing import Any
 
 from rclpy.parameter import Parameter
 
+from nanopos_control import schemes
 from nanopos_control.laws.damping_integral import DampingIntegralParams
 from nanopos_control.laws.fractional_delay import DELAY_FILTERS
 from nanopos_control.laws.proportional_integral import TABLE_4_2, ProportionalIntegralParams
@@ -56,7 +57,9 @@ from nanopos_control.nodes.controller import ControllerNode, LawBinding, positiv
 from nanopos_plant.models.presets import StagePreset
 from nanopos_plant.nodes.common import STATUS_OK, STATUS_WARN, ParameterSpec, params_from_values, specs_from_dataclass
 
-INNER_LAWS = ("pi", "di")
+# The inner laws RC plugs into: the registry's (nanopos_control.schemes, `inner_law`); this node adds the
+# parameter documentation and defaults of each (INNER_SETUP below must cover them, checked on import).
+INNER_LAWS = schemes.inner_law_names()
 RC_DOCS: dict[str, tuple[str, str, float | None, float | None]] = {
     "reference_period_s": positive("period tau_p of the reference (4.5); must equal the trajectory's "
                                    "1/frequency_hz; a change re-sizes the delay line", "s", 1e3),
@@ -85,11 +88,16 @@ DI_DOCS: dict[str, tuple[str, str, float | None, float | None]] = {
 DI_DEFAULT = DampingIntegralParams(integral_gain=6.0e9, filter_cutoff_hz=737.0)
 DI_RC_DEFAULT = RepetitiveSettings(q_cutoff_hz=300.0, wt_cutoff_hz=300.0, wt_gain=0.3)
 INNER_TYPES: dict[str, type] = {"pi": ProportionalIntegralParams, "di": DampingIntegralParams}
+# inner law -> (its parameter docs, its defaults, the RC block's defaults around it)
+INNER_SETUP: dict[str, tuple[Mapping[str, tuple[str, str, float | None, float | None]], Any, RepetitiveSettings]] = {
+    "pi": (PI_DOCS, TABLE_4_2, RepetitiveSettings()), "di": (DI_DOCS, DI_DEFAULT, DI_RC_DEFAULT)}
+if set(INNER_SETUP) != set(INNER_LAWS) or set(INNER_TYPES) != set(INNER_LAWS):
+    raise ImportError(f"rc_controller: the registry's inner laws {INNER_LAWS} need docs and defaults here "
+                      f"(INNER_SETUP has {tuple(INNER_SETUP)})")
 
 
 def _binding(inner: str) -> LawBinding:
-    docs, defaults, rc_defaults = (PI_DOCS, TABLE_4_2, RepetitiveSettings()) if inner == "pi" else (
-        DI_DOCS, DI_DEFAULT, DI_RC_DEFAULT)
+    docs, defaults, rc_defaults = INNER_SETUP[inner]
 
     def rc_defaults_for(preset: StagePreset) -> RepetitiveSettings:
         return rc_defaults

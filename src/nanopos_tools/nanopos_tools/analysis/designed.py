@@ -12,8 +12,8 @@ and the reason is given instead.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from nanopos_tools.analysis.run import RunData
@@ -43,8 +43,9 @@ def node_filled_parameters(scheme: str, given: Mapping[str, float], plant: str, 
                            node_values: Mapping[str, Any] | None = None) -> tuple[dict[str, float], dict[str, str]]:
     """The law parameters of `scheme`: those `given`, the rest the node's declared default on `plant`
     (what the scheme's controller node runs with when a parameter file leaves a field out: its thesis
-    tuning for that plant preset, or for the `plant_preset` in `node_values`). Returns (values by params field, source by field: `given_source`
-    or "node default"); the one filling `nanopos loop` and the designed loop of a run's report share.
+    tuning for that plant preset, or for the `plant_preset` in `node_values`). Returns (values by
+    params field, source by field: `given_source` or "node default"); the one filling `nanopos loop`
+    and the designed loop of a run's report share.
 
     `node_values` are the node's other parameters given (they may choose among its declarations,
     e.g. RC's `inner`). ValueError names the node and the reason (an unknown preset, a field the node

@@ -6,14 +6,13 @@ Nyquist plot of L and the poles (nanopos_control.analysis.loop_figure).
 The law's parameters come from `--params FILE` (a ROS 2 parameter file: the section of the scheme's
 controller node, e.g. `/**/di_controller`, as `nanopos tune --write-params` and `param dump` write it)
 and `--set NAME=VALUE`; a parameter given by neither is the controller node's declared default on
-that plant (its thesis tuning, as the node would run), and the output says which ones those are. The plant is `--plant`, else the file's `plant_preset`,
-else table_3_1. File keys that are not parameters of the law (plant_preset, axis, ...) are listed
-as not used.
+that plant (its thesis tuning, as the node would run), and the output says which ones those are.
+The plant is `--plant`, else the file's `plant_preset`, else table_3_1. File keys that are not
+parameters of the law (plant_preset, axis, ...) are listed as not used.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
