@@ -11,6 +11,7 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
+from nanopos_control import schemes
 from nanopos_control.analysis import loop_measures, loop_plant
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
 from nanopos_control.laws.integral_force_feedback import IntegralForceFeedback, IntegralForceFeedbackParams
@@ -50,8 +51,11 @@ THESIS_TABLE_3_8: dict[str, tuple[float, float, float, float]] = {
     "DI": (372.0, 58.6, 204e-3 * UM, 1.66),
     "MRC": (434.0, 55.2, 295e-5 * UM, 1.26),
 }
-SCHEME_OF_ROW = {"PPF": "ppf", "IRC": "irc", "IFF": "iff", "PSD": "psd", "DI": "di", "MRC": "mrc"}
-TABLE_OF_ROW = {"PPF": "3.2", "IRC": "3.3", "IFF": "3.4", "PSD": "3.5", "DI": "3.6"}
+# Table 3.8's rows and the tables of their tunings, from the scheme registry (nanopos_control.schemes)
+SCHEME_OF_ROW = {e.table_3_8_row: e.name for e in schemes.entries() if e.table_3_8_row}
+# (the tuned ones: MRC's Table 3.7 cut-offs are a design, not a flatness optimum, §3.4.7)
+TABLE_OF_ROW = {row: schemes.get(name).thesis_tuning.removeprefix("Table ") for row, name in SCHEME_OF_ROW.items()
+                if schemes.get(name).tuned_by_flatness}
 
 # Relative tolerances, with the reason
 TOL_MEASURE = 0.01  # Table 3.8 prints three digits (≤ 0.5 % rounding); all rows agree to < 0.5 %

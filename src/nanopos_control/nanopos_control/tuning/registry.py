@@ -79,12 +79,14 @@ def _nyquist_hz(preset: Any) -> float:
     return float(as_preset(preset).sample_rate_hz) / 2.0
 
 
-def _integral_space(preset: Any) -> SchemeSpace:
+def integral_space(preset: Any) -> SchemeSpace:
+    """The tuning space of integral control: k_i between 1 % and 100 % of k_i* (3.16)."""
     k_star = dominant_integral_limit(preset)
     return SchemeSpace((Tunable("integral_gain", 0.01 * k_star, 1.0 * k_star, 0.5 * k_star),), {})
 
 
-def _di_space(preset: Any) -> SchemeSpace:
+def di_space(preset: Any) -> SchemeSpace:
+    """The tuning space of DI: k_i and the filter cut-off around the dominant mode (3.44)–(3.45)."""
     k_star = dominant_integral_limit(preset)
     f2 = dominant_mode(preset).natural_frequency / TWO_PI
     return SchemeSpace(
@@ -96,7 +98,8 @@ def _di_space(preset: Any) -> SchemeSpace:
     )
 
 
-def _psd_space(preset: Any) -> SchemeSpace:
+def psd_space(preset: Any) -> SchemeSpace:
+    """The tuning space of PSD: k_i, and the shunt L, R around the LCR tuned to the dominant mode (3.43)."""
     p = as_preset(preset)
     charge = p.config.active_model().charge
     if charge is None:
@@ -115,7 +118,8 @@ def _psd_space(preset: Any) -> SchemeSpace:
     )
 
 
-def _ppf_space(preset: Any) -> SchemeSpace:
+def ppf_space(preset: Any) -> SchemeSpace:
+    """The tuning space of PPF + integral: the damping filter around the dominant mode, SNI condition of §3.4.2."""
     p = as_preset(preset)
     g0 = p.config.active_model().dc_gain()
     w2 = dominant_mode(p).natural_frequency
@@ -132,7 +136,8 @@ def _ppf_space(preset: Any) -> SchemeSpace:
     )
 
 
-def _irc_space(preset: Any) -> SchemeSpace:
+def irc_space(preset: Any) -> SchemeSpace:
+    """The tuning space of IRC + integral: D_f, k_d, k_t (Remark 3.1)."""
     p = as_preset(preset)
     g0 = p.config.active_model().dc_gain()
     w2 = dominant_mode(p).natural_frequency
@@ -158,7 +163,8 @@ def iff_force_scale(preset: Any) -> float:
     return force_scale(g0, model.force.sensor_gain * (g0 - model.force.feedthrough))  # (3.30), (3.4)
 
 
-def _iff_space(preset: Any) -> SchemeSpace:
+def iff_space(preset: Any) -> SchemeSpace:
+    """The tuning space of IFF: k_i; λ (3.30) and ω_f fixed."""
     k_star = dominant_integral_limit(preset)
     return SchemeSpace(
         (Tunable("integral_gain", 0.1 * k_star, 100.0 * k_star, 3.0 * k_star),),
@@ -166,7 +172,8 @@ def _iff_space(preset: Any) -> SchemeSpace:
     )
 
 
-def _mrc_space(preset: Any) -> SchemeSpace:
+def mrc_space(preset: Any) -> SchemeSpace:
+    """The tuning space of MRC: the three cut-offs around the truncated dominant mode (3.49)."""
     from nanopos_control.laws.model_reference import truncated_dominant_mode
 
     p = as_preset(preset)

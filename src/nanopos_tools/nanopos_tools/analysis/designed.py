@@ -108,4 +108,4 @@ def designed_loop(run: RunData) -> tuple[DesignedLoop | None, str]:
         except ValueError as error:
             return None, f"{node} on {preset}: {error}"
         return DesignedLoop(scheme_name, node, preset, params, sources, loop, loop_measures(loop, loop.plant)), ""
-    return None, "no chapter-3 controller (integral, PPF, IRC, IFF, PSD, DI, MRC) in the run"
+    return None, f"no chapter-3 controller ({', '.join(node_name(s) for s in scheme_names())}) in the run"

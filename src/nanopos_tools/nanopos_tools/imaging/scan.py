@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from nanopos_control import schemes
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
 from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation, HysteresisCompensationParams
 from nanopos_control.laws.linear_feedforward import LinearFeedforward, LinearFeedforwardParams
@@ -47,13 +48,26 @@ from nanopos_plant.models.trajectories import Frame, ModifiedTriangle, Trajector
 
 FloatArray = NDArray[np.float64]
 
+# The scan chains: x's laws by registry scheme (nanopos_control.schemes), "di_rc" the rc scheme around di
 SCHEMES = ("feedforward", "hysteresis", "di", "mrc", "di_rc")
+_REGISTRY_OF = {"feedforward": ("feedforward",), "hysteresis": ("feedforward", "hysteresis"), "di": ("di",),
+                "mrc": ("mrc",), "di_rc": ("rc", "di")}
+if not (set(_REGISTRY_OF) == set(SCHEMES) and schemes.get("di").inner_law
+        and all(schemes.get(name) for chain in _REGISTRY_OF.values() for name in chain)):
+    raise ImportError("imaging.scan: its chains must be schemes of nanopos_control.schemes")
+
+
+def _tuned_label(name: str) -> str:
+    entry = schemes.get(name)
+    return f"{entry.label} ({entry.thesis_tuning.replace('Table ', 'Tab. ')})"
+
+
 SCHEME_LABELS = {
     "feedforward": "open-loop FF r/G(0)",
     "hysteresis": "FF + hyst. comp.",
-    "di": "DI (Tab. 3.6)",
-    "mrc": "MRC (Tab. 3.7)",
-    "di_rc": "DI + RC",
+    "di": _tuned_label("di"),  # DI (Tab. 3.6)
+    "mrc": _tuned_label("mrc"),  # MRC (Tab. 3.7)
+    "di_rc": f"{schemes.get('di').label} + {schemes.get('rc').label}",
 }
 TABLE_3_6 = DampingIntegralParams(integral_gain=6.68e10, filter_cutoff_hz=2150.0)  # k_i 6.68e4 V/(µm s)
 Y_MODES = ("ramp", "staircase")

@@ -331,9 +331,10 @@ def law_fields(scheme: str) -> tuple[str, ...]:
 
 def _check_controller(scheme: Any, fields: Sequence[str], where: str, inner: bool = False) -> None:
     """`scheme` a known scheme name (rc not as an inner law), `fields` fields of its law."""
+    from nanopos_control.schemes import get
     from nanopos_tools.names import UnknownNameError, check_name, unknown_message
 
-    known = [s for s in scheme_names() if not (inner and s == "rc")]
+    known = [s for s in scheme_names() if not (inner and get(s).composition)]  # RC wraps an inner law
     if not isinstance(scheme, str):
         raise SweepError(f"{where}.scheme: expected a scheme name ({', '.join(known)}), got {scheme!r}")
     try:
