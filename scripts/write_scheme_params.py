@@ -29,10 +29,12 @@ def node_parameters(node: schemes.NodeRef, choices: dict[str, Any] | None = None
 
     values: dict[str, Any] = {}
     plant = None
-    for spec in declared_specs(node.executable, choices or {}):
+    choices = choices or {}
+    for spec in declared_specs(node.executable, choices):
         if spec.name in NODE_LEVEL:
             continue
-        value = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        value = choices.get(spec.name, spec.default)  # a choice made (the generic node's scheme) is the file's
+        value = list(value) if isinstance(value, tuple) else value
         if spec.name == "plant_preset":
             plant = value
         else:
