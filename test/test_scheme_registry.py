@@ -164,11 +164,11 @@ def _dc_gain(preset):
 
 def space(preset):
     g0 = _dc_gain(preset)
-    return SchemeSpace((Tunable("proportional_gain", 0.01 / g0, 1.0 / g0, 0.1 / g0),), {})
+    return SchemeSpace((Tunable("proportional_gain", 0.005 / g0, 0.5 / g0, 0.05 / g0),), {})
 
 
 def defaults(preset):
-    return ProportionalParams(0.2 / _dc_gain(preset))
+    return ProportionalParams(0.05 / _dc_gain(preset))  # stable: k_p G(0) = 0.2 is not (+99 rad/s)
 '''
 
 ENTRY = '''
@@ -177,7 +177,7 @@ from nanopos_control import schemes
 
 ENTRY = schemes.register(schemes.SchemeEntry(
     "p_test", "Proportional control (a test law)", "p_law:Proportional", "p_law:ProportionalParams",
-    schemes.generic_node("p_test"), "none (a test law)", "0.2/G_w(0)", space="p_law:space",
+    schemes.generic_node("p_test"), "none (a test law)", "0.05/G_w(0)", space="p_law:space",
     defaults="p_law:defaults", parameter_file="p_test.yaml",
     docs={"proportional_gain": ("proportional gain k_p of u = k_p (r - y)", "V/m", 0.0, 1e12)}), replace=True)
 '''
@@ -214,16 +214,16 @@ def test_an_added_law_is_tuned_analysed_and_written_without_other_edits(test_law
     g0 = float(get_preset("table_3_1").model.dc_gain())
     assert "p_test" in scheme_names()
     result = tune("p_test", "table_3_1", method="grid", max_evaluations=20)
-    assert result.measures.stable and 0.01 / g0 <= result.values["proportional_gain"] <= 1.0 / g0
+    assert result.measures.stable and 0.005 / g0 <= result.values["proportional_gain"] <= 0.5 / g0
     # the node's declared default (the generic node, from the entry's `defaults`) fills a missing field
     values, sources = node_filled_parameters("p_test", {}, "table_3_1", "")
-    assert values == {"proportional_gain": pytest.approx(0.2 / g0, rel=1e-12)}
+    assert values == {"proportional_gain": pytest.approx(0.05 / g0, rel=1e-12)}
     assert sources == {"proportional_gain": "node default"}
     # the config writer writes its file for the generic node, the scheme chosen
     text = _writer().parameter_files()["p_test.yaml"]
     (key, body), = yaml.safe_load(text).items()
     assert key == "/**/p_test_controller"
-    assert body["ros__parameters"] == {"scheme": "p_test", "proportional_gain": pytest.approx(0.2 / g0, rel=1e-12),
+    assert body["ros__parameters"] == {"scheme": "p_test", "proportional_gain": pytest.approx(0.05 / g0, rel=1e-12),
                                        "plant_preset": "table_3_1"}
     # the command line in a process of its own, which finds the law through the registry's plug-in variable
     env = _environment(dict(os.environ), tmp_path)
@@ -267,18 +267,22 @@ def test_the_generic_controller_node_runs_an_added_law_over_dds(test_law, tmp_pa
         return done.stdout.strip() if done.returncode == 0 else None
 
     assert ros_session.wait_until(lambda: get("scheme") == "p_test", 60, 0.5), controller.output()
-    assert float(get("proportional_gain")) == pytest.approx(0.2 / g0, rel=1e-12)
+    assert float(get("proportional_gain")) == pytest.approx(0.05 / g0, rel=1e-12)
     # the law runs: its actuation frames carry u = k_p (r - y) filtered, finite and not all zero
     echo = ros_session.nanopos("topic", "echo", "/x/actuation", "--once", "--json", "--timeout", "30")
     assert echo.returncode == 0, echo.stderr
     u = json.loads(echo.stdout.strip().splitlines()[-1])["control_voltage"]
     assert u and all(math.isfinite(v) for v in u) and any(v != 0.0 for v in u)
-    # and the generic node validates the added law like any other: its own check, then the closed loop
-    bad = ros_session.nanopos("param", "set", "/p_test_controller", "proportional_gain", "-1.0")
+    # and the generic node validates the added law like any other: the entry's range (docs), the kernel's
+    # validated() (0 is in the range [0, 1e12] but k_p > 0), then the closed loop
+    out = ros_session.nanopos("param", "set", "/p_test_controller", "proportional_gain", "-1.0")
+    assert out.returncode == 1 and "out of range" in out.stderr, out.stderr
+    bad = ros_session.nanopos("param", "set", "/p_test_controller", "proportional_gain", "0.0")
     assert bad.returncode == 1 and "proportional_gain must be a finite number > 0" in bad.stderr, bad.stderr
     unstable = ros_session.nanopos("param", "set", "/p_test_controller", "proportional_gain", "1e12")
     assert unstable.returncode == 1 and "unstable" in unstable.stderr, unstable.stderr
-    assert float(get("proportional_gain")) == pytest.approx(0.2 / g0, rel=1e-12)  # the old value stays
+    assert float(get("proportional_gain")) == pytest.approx(0.05 / g0, rel=1e-12)  # the old value stays
     for process in (controller, trajectory, stage):
         process.signal(signal.SIGINT)
         process.process.wait(timeout=20)
+    assert controller.process.returncode == 0, controller.output()

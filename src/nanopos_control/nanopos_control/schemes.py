@@ -222,6 +222,11 @@ def unregister(name: str) -> None:
     _entries().pop(name, None)
 
 
+def built_in_names() -> tuple[str, ...]:
+    """The schemes this module defines (not those registered by other modules)."""
+    return tuple(e.name for e in _BUILT_IN)
+
+
 def entries() -> tuple[SchemeEntry, ...]:
     """Every scheme, built-in ones first, in registry order."""
     return tuple(_entries().values())

@@ -8,4 +8,4 @@ from nanopos_control import schemes
 # laws of chapters 3 and 4 (the tuning registry's schemes, then the modified PI law of §4.3.2), then PI²
 # with its anti-windup (§3.6), the linear feed-forward u = r/K (2.9) and plug-in repetitive control
 # around PI or DI (§4.3.1).
-EXPORT_SCHEMES: tuple[str, ...] = schemes.export_names()
+EXPORT_SCHEMES: tuple[str, ...] = tuple(n for n in schemes.export_names() if n in schemes.built_in_names())

@@ -4,5 +4,5 @@ from __future__ import annotations
 
 from nanopos_control import schemes
 
-# The built-in tunable schemes at import (a law registered later is in `schemes.tunable_names()`).
-TUNABLE_SCHEMES: tuple[str, ...] = schemes.tunable_names()
+# The built-in tunable schemes (with registered laws: `schemes.tunable_names()`, `tuning.scheme_names()`).
+TUNABLE_SCHEMES: tuple[str, ...] = tuple(n for n in schemes.tunable_names() if n in schemes.built_in_names())

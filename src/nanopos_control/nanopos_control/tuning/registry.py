@@ -198,10 +198,11 @@ def scheme_of(entry: schemes.SchemeEntry) -> Scheme:
                   entry.thesis_section, entry.tuned_by_flatness)
 
 
-# The tunable schemes by name, from the one registry (nanopos_control.schemes); a scheme registered
-# later (a new law) is added by get_scheme on first use.
-SCHEMES: dict[str, Scheme] = {name: scheme_of(schemes.get(name)) for name in schemes.tunable_names()}
-_ENTRY_OF: dict[str, schemes.SchemeEntry] = {name: schemes.get(name) for name in SCHEMES}
+# The tunable schemes by name, from the one registry (nanopos_control.schemes): the built-in ones now, a
+# registered one (a new law, whose module may be importing this one) by get_scheme on first use.
+SCHEMES: dict[str, Scheme] = {name: scheme_of(schemes.get(name)) for name in schemes.tunable_names()
+                              if name in schemes.built_in_names()}
+_REGISTERED: dict[str, tuple[schemes.SchemeEntry, Scheme]] = {}  # laws registered later, with their entry
 
 
 def scheme_names() -> tuple[str, ...]:
@@ -214,7 +215,9 @@ def get_scheme(name: str) -> Scheme:
     tunable = schemes.tunable_names()
     if name not in tunable:
         raise ValueError(f"unknown scheme {name!r}; choose from {', '.join(tunable)}")
+    if name in SCHEMES:
+        return SCHEMES[name]
     entry = schemes.get(name)
-    if _ENTRY_OF.get(name) is not entry:  # registered after import (a new law), or registered again
-        SCHEMES[name], _ENTRY_OF[name] = scheme_of(entry), entry
-    return SCHEMES[name]
+    if name not in _REGISTERED or _REGISTERED[name][0] is not entry:  # a new law (or registered again)
+        _REGISTERED[name] = (entry, scheme_of(entry))
+    return _REGISTERED[name][1]

@@ -13,7 +13,7 @@ from nanopos_control import schemes  # the registry: standard library only
 from nanopos_tools.cli.ros import CliError
 
 # The controller node each built-in scheme runs as (an alias of the registry's `node.name`).
-CONTROLLER_NODES = {e.name: e.node.name for e in schemes.entries()}
+CONTROLLER_NODES = {name: schemes.node_name(name) for name in schemes.built_in_names()}
 
 
 def add_parser(subparsers: Any) -> None:
