@@ -84,6 +84,12 @@ def law_values(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, st
     for name, value in pinned.items():
         values[name], source[name] = value, "--set"
     if any(name not in values for name in fields):
+        from nanopos_plant.models.stage_file import StageFileError, resolve_plant
+
+        try:
+            resolve_plant(plant)  # a mistyped --plant is named as the plant, not as the node's plant_preset
+        except StageFileError as error:
+            raise CliError(str(error)) from error
         node_values = {k: v for k, v in from_file.items() if k not in fields and k != "plant_preset"}
         try:
             filled, filled_source = node_filled_parameters(args.scheme, values, plant, "", node_values)
