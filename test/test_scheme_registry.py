@@ -98,6 +98,24 @@ def test_a_scheme_without_a_node_of_its_own_is_only_a_binding():
             assert bound.params_type is entry.params_class(), entry.name
 
 
+def test_the_launch_files_offer_the_registry_schemes_their_convention_runs():
+    """The loop launch files start `<scheme>_controller` of nanopos_control with config/<scheme>.yaml:
+    their `scheme` argument lists exactly the registry schemes that follow that convention."""
+    from nanopos_tools.launch import load_launch
+
+    runnable = [e.name for e in schemes.entries() if e.node == schemes.NodeRef(
+        "nanopos_control", f"{e.name}_controller", f"{e.name}_controller") and e.parameter_file == f"{e.name}.yaml"]
+    share = {"nanopos_bringup": CONFIG.parent}
+    for launch in ("composed_loop.launch.yaml", "distributed_loop.launch.yaml"):
+        document = yaml.safe_load((CONFIG.parent / "launch" / launch).read_text(encoding="utf-8"))
+        (argument,) = [a["arg"] for a in document["launch"] if a.get("arg", {}).get("name") == "scheme"]
+        assert argument["description"].split(" | ") == runnable, launch
+        for name in runnable:
+            nodes = load_launch(CONFIG.parent / "launch" / launch, {"scheme": name},
+                                package_share=lambda pkg: share[pkg])
+            assert str(CONFIG / f"{name}.yaml") in [f for n in nodes for f in n.parameter_files], (launch, name)
+
+
 # -- nanopos loop and the run report fill alike (item 5) ----------------------------------------
 
 def test_loop_and_the_run_report_fill_missing_law_parameters_with_the_node_defaults(tmp_path):

@@ -2,7 +2,7 @@
 #   nanopos launch nanopos_bringup composed_loop.launch.yaml scheme:=mrc duration_s:=0.5
 # Runs unchanged with `ros2 launch` on a full ROS 2 install.
 launch:
-  - arg: {name: scheme, default: di, description: "integral | ppf | irc | iff | psd | di | mrc | pi | pi2"}
+  - arg: {name: scheme, default: di, description: "integral | ppf | irc | iff | psd | di | mrc | pi | pi2 | feedforward | rc"}
   - arg: {name: preset, default: table_3_1, description: "stage preset name or stage YAML file"}
   - arg: {name: duration_s, default: "0.0", description: "simulated seconds (0: until stopped)"}
   - arg: {name: axis, default: x}

@@ -2,7 +2,7 @@
 # (slow by nature; see bench/dds_lockstep.py).
 #   nanopos launch nanopos_bringup distributed_loop.launch.yaml scheme:=di duration_s:=0.02
 launch:
-  - arg: {name: scheme, default: di}
+  - arg: {name: scheme, default: di, description: "integral | ppf | irc | iff | psd | di | mrc | pi | pi2 | feedforward | rc"}
   - arg: {name: preset, default: table_3_1}
   - arg: {name: duration_s, default: "0.02"}
   - arg: {name: axis, default: x}
