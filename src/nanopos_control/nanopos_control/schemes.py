@@ -202,7 +202,10 @@ def _entries() -> dict[str, SchemeEntry]:
     for module in filter(None, (m.strip() for m in os.environ.get(PLUGIN_VARIABLE, "").split(","))):
         if module not in _plugins_loaded:
             _plugins_loaded.add(module)  # first: a module that registers imports this one again
-            importlib.import_module(module)
+            try:
+                importlib.import_module(module)
+            except ImportError as error:
+                raise ImportError(f"{PLUGIN_VARIABLE}: scheme module {module!r} cannot be imported ({error})") from error
     return _registry
 
 

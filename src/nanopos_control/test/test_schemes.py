@@ -67,3 +67,13 @@ def test_reading_the_registry_imports_nothing_heavy():
              "print(json.dumps(sorted(m for m in ('numpy', 'control', 'scipy', 'rclpy') if m in sys.modules)))")
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True)
     assert json.loads(done.stdout.strip().splitlines()[-1]) == []
+
+
+def test_a_scheme_module_that_cannot_be_imported_is_named():
+    import os
+
+    env = {**os.environ, schemes.PLUGIN_VARIABLE: "no_such_scheme_module"}
+    done = subprocess.run([sys.executable, "-c", "from nanopos_control import schemes; schemes.entries()"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0
+    assert "NANOPOS_SCHEME_MODULES: scheme module 'no_such_scheme_module' cannot be imported" in done.stderr
