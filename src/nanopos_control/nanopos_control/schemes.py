@@ -205,7 +205,8 @@ def _entries() -> dict[str, SchemeEntry]:
             try:
                 importlib.import_module(module)
             except ImportError as error:
-                raise ImportError(f"{PLUGIN_VARIABLE}: scheme module {module!r} cannot be imported ({error})") from error
+                raise ImportError(f"{PLUGIN_VARIABLE}: scheme module {module!r} cannot be imported "
+                                  f"({error})") from error
     return _registry
 
 
