@@ -60,7 +60,8 @@ def test_two_loops_in_two_namespaces_do_not_cross(ros_session):
             # its own lockstep topics, named in its namespace, and one controller on them
             assert f"{ns}/x/lockstep/actuation" in stage.output(), stage.output()[-3000:]
         for ns, listener in listeners.items():
-            assert ros_session.wait_until(lambda: len(_displacement_or_empty(listener)) >= N_SAMPLES, 20), ns
+            assert ros_session.wait_until(lambda received=listener: len(_displacement_or_empty(received)) >= N_SAMPLES,
+                                          20), ns
         a, b = (_displacement(listeners[ns])[:N_SAMPLES] for ns in NAMESPACES)
         assert len(a) == len(b) == N_SAMPLES
         # both loops tracked their triangle (DI follows 1 µm within 2 ms), and their noise differs
