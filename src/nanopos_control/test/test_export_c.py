@@ -17,7 +17,7 @@ from nanopos_plant.models.trajectories import FilteredSteps
 
 UM = 1e-6
 N_SAMPLES = 2500
-MATH_H = {"copysign", "copysignf", "fabs", "fabsf"}
+MATH_H = {"copysign", "copysignf", "fabs", "fabsf", "exp", "expf", "sqrt", "sqrtf"}
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
 # Double: the C program does the arithmetic of LinearControlLaw.step with the same doubles and the same
 # summation order; what can differ is numpy's BLAS (blocked or fused sums) in the last bit, and such a
@@ -63,8 +63,9 @@ def compile_export(files: dict[str, str], where: Path) -> Path:
     module = next(name for name in files if name.endswith(".c") and name != "main.c")
     # the module alone: it must reference no library symbol at all (no libc, no libm)
     subprocess.run([_cc(), *CFLAGS, "-c", module, "-o", "module.o"], cwd=where, check=True, capture_output=True)
-    undefined = subprocess.run(["nm", "-u", "module.o"], cwd=where, check=True, capture_output=True,
-                               text=True).stdout.split()
+    undefined = [line.split()[-1] for line in subprocess.run(  # lines "U name"
+        ["nm", "-u", "module.o"], cwd=where, check=True, capture_output=True, text=True).stdout.splitlines()
+        if line.strip()]
     # ... but math.h (PI²'s copysign/fabs, which GCC inlines anyway)
     assert set(undefined) <= MATH_H, f"{module} calls into a library: {undefined}"
     subprocess.run([_cc(), *CFLAGS, "-o", "law", "main.c", module, "-lm"], cwd=where, check=True,
@@ -94,8 +95,9 @@ def _relative(u_c: np.ndarray, u_python: np.ndarray) -> float:
     return float(np.max(np.abs(u_c - u_python)) / np.max(np.abs(u_python)))
 
 
-# RC needs a periodic reference whose period its delay line holds: its own test below
-STEPPED = tuple(name for name in EXPORT_SCHEMES if name != "rc")
+# RC needs a periodic reference whose period its delay line holds, the hysteresis compensation a stage with
+# hysteresis and a feed-forward role: their own tests below
+STEPPED = tuple(name for name in EXPORT_SCHEMES if name not in ("rc", "hysteresis"))
 
 
 @pytest.mark.parametrize("scheme", STEPPED)
@@ -250,3 +252,152 @@ def test_exported_rc_matches_the_python_kernel_while_it_learns(delay_filter: str
     for precision, bound in (("double", DOUBLE_REL), ("float", RC_FLOAT_REL)):
         program = compile_export(export_c(law, info, precision), tmp_path / f"rc_{precision}")
         assert _relative(run_program(program, inputs), u_python) <= bound, precision
+
+
+SET_PARAMS_DRIVER = r"""
+#include <stdio.h>
+#include "NAME.h"
+
+int main(void)
+{
+    NAME_state s;
+    NAME_params good, bad;
+    const char *why;
+    double v[N_IN];
+    long k = 0;
+    int i;
+    NAME_init(&s);
+    good = s.p;
+    GOOD_EDITS
+    bad = good;
+    BAD_EDITS
+    for (;;) {
+        for (i = 0; i < N_IN; ++i) {
+            if (scanf("%lf", &v[i]) != 1) {
+                return 0;
+            }
+        }
+        if (k == SWITCH) {
+            why = NAME_set_params(&s, &bad);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = NAME_set_params(&s, &good);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)NAME_step(&s, STEP_ARGS));
+        ++k;
+    }
+}
+"""
+
+
+def run_set_params_driver(files: dict[str, str], where: Path, name: str, n_inputs: int, switch: int,
+                          good: str, bad: str, inputs: np.ndarray) -> tuple[str, np.ndarray]:
+    """Compile the export with a driver that, at sample `switch`, first tries `bad` (C statements on
+    `bad`, starting from `good`), which must be refused, then applies `good` (statements on `good`, from
+    the exported parameters); returns (the refusal line, u per sample)."""
+    compile_export(files, where)
+    driver = (SET_PARAMS_DRIVER.replace("NAME", name).replace("N_IN", str(n_inputs)).replace("SWITCH", str(switch))
+              .replace("GOOD_EDITS", good).replace("BAD_EDITS", bad)
+              .replace("STEP_ARGS", ", ".join(f"v[{i}]" for i in range(n_inputs))))
+    (where / "driver.c").write_text(driver, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", f"{name}.c", "-lm"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(" ".join(repr(float(v)) for v in row) for row in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    refused = [line for line in out if line.startswith("refused: ")]
+    assert len(refused) == 1, out[:3]
+    return refused[0][len("refused: "):], np.array([float(x) for x in out if not x.startswith("refused: ")])
+
+
+# Hysteresis compensation (CH inverse) in float: (2.11) divides by c and the observer's Lambert W runs in
+# float (eps 1.2e-7); the run below, observed: 1.6e-6 relative (double: 6.6e-15). Bound 1e-5 (6x); a broken
+# export is off by O(1).
+HYSTERESIS_FLOAT_REL = 1e-5
+
+
+def hysteresis_run(law: Any, info: Any, n: int = N_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs [r, w], u) of the compensator as the feed-forward law of a simulated Table 2.1 stage whose
+    actuator has the hysteresis of another Table 2.1 row (so the inverse does not cancel it exactly and
+    the integral action has work), driven by a 2 µm, 50 Hz sine: 2.5 periods, both observer branches."""
+    from nanopos_plant.models.hysteresis import ColemanHodgdon, table_2_1_params
+    from nanopos_plant.models.presets import as_preset
+    from nanopos_plant.models.trajectories import Sinusoid
+
+    preset = info.preset
+    actual = table_2_1_params("7.5um_5hz").on_stage(float(as_preset(preset).model.dc_gain()))
+    stage = SimulatedStage(preset, seed=7, input_nonlinearities=[ColemanHodgdon(actual)])
+    fs = stage.sample_rate_hz
+    loop = ClosedLoop(stage, Sinusoid(2 * UM, 50.0, fs), compiled=False, feedforward=[law])
+    rec = loop.run(n)
+    return np.column_stack([rec.r, getattr(rec, law.params.measurement_channel)]), rec.u
+
+
+def _hysteresis_law(**changes: Any) -> tuple[Any, Any]:
+    values = {**default_values("hysteresis"), "integral_gain": 1e8, **changes}  # k_i: stable here (2e9 is not)
+    return build_law("hysteresis", values)
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_exported_hysteresis_compensation_matches_the_python_kernel(precision: str, tmp_path: Path) -> None:
+    """The CH inverse (2.11) with its exact observer step (2.29)–(2.30) and the integral action (2.37):
+    the C u follows the Python kernel's on the r, w of a simulated run over both branches of (2.13)."""
+    law, info = _hysteresis_law()
+    inputs, u_python = hysteresis_run(law, info)
+    assert 0.5 < np.max(np.abs(u_python)) < 110.0
+    assert law.estimates()["eta_h"] != 0.0 and np.max(inputs[:, 0]) > 0 > np.min(inputs[:, 0])
+    program = compile_export(export_c(law, info, precision), tmp_path / f"hyst_{precision}")
+    u_c = run_program(program, inputs)
+    # the inverse is not the identity here: u departs from the linear r/K by the compensation
+    gain = law.estimates()["gain"]
+    assert np.max(np.abs(u_python - inputs[:, 0] / gain)) > 0.05 * np.max(np.abs(u_python))
+    bound = DOUBLE_REL if precision == "double" else HYSTERESIS_FLOAT_REL
+    assert _relative(u_c, u_python) <= bound
+
+
+def test_hysteresis_export_states_what_is_not_exported_and_keeps_the_estimators_off() -> None:
+    """The online RLS is not exported: a file with the estimators on exports the fixed initial estimates,
+    and the note and the header say so."""
+    law, info = _hysteresis_law(adapt_hysteresis=True, adapt_gain=True, forgetting_rate=3.0)
+    assert not law.params.adapt_hysteresis and not law.params.adapt_gain
+    assert any("adapt_hysteresis and adapt_gain true" in note for note in info.notes)
+    assert any("forgetting_rate" in note for note in info.notes)
+    header = export_c(law, info)["nanopos_hysteresis.h"]
+    assert "NOT exported: the online identification" in header
+    assert "adapt_hysteresis and adapt_gain true" in header
+    with pytest.raises(ValueError, match="integral_gain must be >= 0"):
+        _hysteresis_law(integral_gain=-1.0)
+
+
+def test_exported_hysteresis_set_params_matches_the_python_change_and_refuses_as_the_node(tmp_path: Path) -> None:
+    """A live change of integral_gain and compensate at sample k gives the u of the Python kernel with the
+    same change at the same sample; a negative k_i is refused by both (the old values stay in force)."""
+    import dataclasses
+
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+
+    law, info = _hysteresis_law()
+    inputs, _ = hysteresis_run(law, info)
+    switch = N_SAMPLES // 2
+    replay = HysteresisCompensation(law.params, law.sample_rate_hz)
+    good = dataclasses.replace(law.params, integral_gain=2e8, compensate=False)
+    u_py = []
+    for k, (r, w) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match=r"integral_gain must be >= 0 \(2.37\)") as refused:
+                replay.set_params(dataclasses.replace(good, integral_gain=-1.0))
+            assert replay.params == law.params
+            replay.set_params(good)
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(w))))
+    message, u_c = run_set_params_driver(
+        export_c(law, info), tmp_path / "hyst_set", "nanopos_hysteresis", 2, switch,
+        "good.integral_gain = 2e8; good.compensate = 0;", "bad.integral_gain = -1.0;", inputs)
+    assert str(refused.value).startswith(message) and message == "integral_gain must be >= 0 (2.37)"
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    # the change shows: without it the second half would follow the exported law
+    assert _relative(u_c[switch + 10:], run_program(compile_export(export_c(law, info), tmp_path / "h0"),
+                                                     inputs)[switch + 10:]) > 1e-3

@@ -209,6 +209,12 @@ def export_c(law: Any, info: ExportInfo, precision: str = "double", name: str | 
         from nanopos_control.export.pi2_c import export_pi2_c
 
         return export_pi2_c(law, info, precision, name)
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+
+    if isinstance(law, HysteresisCompensation):
+        from nanopos_control.export.hyst_c import export_hysteresis_c
+
+        return export_hysteresis_c(law, info, precision, name)
     raise ValueError(f"{type(law).__name__} ({info.scheme}) is not an LTI law: its C export is not written yet")
 
 
@@ -220,6 +226,10 @@ def describe_state(law: Any) -> str:
 
     if isinstance(law, RepetitiveControl):
         return f"delay line of {law.delay_line_capacity} samples + filter states"
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+
+    if isinstance(law, HysteresisCompensation):
+        return "state eta_h, v_prev, u_c (fixed compensator parameters; estimators not exported)"
     return f"state order {len(law.sigma)} (sigma_1, sigma_2)"
 
 

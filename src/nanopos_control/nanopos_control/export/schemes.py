@@ -51,6 +51,7 @@ class ExportInfo:
     params: dict[str, Any]
     stage_requirements: dict[str, Any] = field(default_factory=dict)
     command: str = ""  # the command line that made the export, for the header
+    notes: tuple[str, ...] = ()  # what of the parameter values the export does not use, and why
 
 
 def _registry_scheme(name: str) -> ExportScheme:
@@ -165,6 +166,30 @@ def _pi2_scheme() -> ExportScheme:
                         "table_3_1", "pi2_controller", (("filter_cutoff_hz", 2150.0), ("filter_order", 2)))
 
 
+def _hysteresis_scheme() -> ExportScheme:
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation, HysteresisCompensationParams
+
+    def defaults(preset: StagePreset) -> dict[str, Any]:
+        # the hysteresis_compensator node's defaults: Table 2.1's 5 µm, 5 Hz row placed on the stage
+        # (nodes/hysteresis_compensator_node.py _defaults; that module imports rclpy), estimators off here
+        from nanopos_plant.models.hysteresis import table_2_1_params
+
+        start = table_2_1_params("5um_5hz").on_stage(float(preset.model.dc_gain()))
+        params = HysteresisCompensationParams.from_hysteresis(start, adapt_hysteresis=False, adapt_gain=False)
+        return dataclasses.asdict(params)
+
+    return ExportScheme("hysteresis", "Hysteresis compensation (Coleman-Hodgdon inverse), fixed parameters",
+                        "§2.3, (2.9), (2.11), (2.29)-(2.30), (2.37)", HysteresisCompensation,
+                        HysteresisCompensationParams, lambda preset: {}, defaults, "table_2_1",
+                        "hysteresis_compensator")
+
+
+# The online estimators of the hysteresis compensator are not exported: these fields only act on them
+_HYSTERESIS_ESTIMATOR_FIELDS = ("adapt_hysteresis", "adapt_gain", "filter_cutoff_hz", "highpass_cutoff_hz",
+                                "forgetting_rate", "initial_covariance", "covariance_limit", "gain_forgetting_rate",
+                                "gain_initial_covariance", "voltage_derivative", "parameter_smoothing_s")
+
+
 _LTI_REGISTRY = ("integral", "ppf", "irc", "iff", "psd", "di", "mrc")
 if EXPORT_SCHEMES[:len(_LTI_REGISTRY)] != _LTI_REGISTRY:  # the light list must not drift
     raise ImportError(f"nanopos_control.export.names.EXPORT_SCHEMES {EXPORT_SCHEMES} lacks {_LTI_REGISTRY}")
@@ -180,6 +205,8 @@ def export_scheme(name: str) -> ExportScheme:
         return _feedforward_scheme()
     if name == "rc":
         return _rc_scheme()
+    if name == "hysteresis":
+        return _hysteresis_scheme()
     if name in _LTI_REGISTRY:
         return _registry_scheme(name)
     raise ValueError(f"scheme {name!r} cannot be exported (yet); exportable: {', '.join(EXPORT_SCHEMES)}")
@@ -192,6 +219,10 @@ def _coerce(params_class: type, name: str, value: Any) -> Any:
     if kind == "bool":
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if kind == "str":  # a choice (measurement_channel, voltage_derivative): validated() checks it
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a name, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -242,10 +273,28 @@ def build_law(name: str, values: Mapping[str, Any], preset: StagePreset | str | 
     if required:
         raise ValueError(f"{name} needs {', '.join(required)} (not in the parameter values)")
     params = scheme.params_class(**merged).validated()
+    notes: tuple[str, ...] = ()
+    if name == "hysteresis":
+        params, notes = _fixed_hysteresis(params, given)
     fs = float(stage.sample_rate_hz if sample_rate_hz is None else sample_rate_hz)
     law = scheme.law_class(params, fs)
     requirements = dict(law.stage_requirements()) if hasattr(law, "stage_requirements") else {}
     requirements.update(extras)
     info = ExportInfo(name, scheme.title, scheme.thesis_section, stage.name, fs, dataclasses.asdict(params),
-                      requirements, command)
+                      requirements, command, notes)
     return law, info
+
+
+def _fixed_hysteresis(params: Any, given: Mapping[str, Any]) -> tuple[Any, tuple[str, ...]]:
+    """The hysteresis compensation with its estimators off (they are not exported), and the note naming
+    the values given that the export therefore does not use."""
+    notes = []
+    if params.adapt_hysteresis or params.adapt_gain:
+        on = [k for k in ("adapt_hysteresis", "adapt_gain") if getattr(params, k)]
+        notes.append(f"{' and '.join(on)} true: the online estimators (RLS, sec. 2.5) are not exported; the "
+                     "initial estimates are the compensator's fixed parameters")
+    ignored = sorted(k for k in given if k in _HYSTERESIS_ESTIMATOR_FIELDS and k not in ("adapt_hysteresis",
+                                                                                          "adapt_gain"))
+    if ignored:
+        notes.append(f"not used (they act on the estimators only): {', '.join(ignored)}")
+    return dataclasses.replace(params, adapt_hysteresis=False, adapt_gain=False).validated(), tuple(notes)
