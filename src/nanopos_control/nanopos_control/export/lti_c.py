@@ -196,6 +196,11 @@ void {name}_reset({name}_state *s)
 def export_c(law: Any, info: ExportInfo, precision: str = "double", name: str | None = None) -> dict[str, str]:
     """{file name: text} of the C module of `law`; ValueError for a law this exporter cannot write yet."""
     if isinstance(law, LinearControlLaw):
+        from nanopos_control.export.lti_live import export_live_lti_c, live_spec
+
+        spec = live_spec(info.scheme, law)
+        if spec is not None:  # its parameters stay live: set_params rebuilds and discretises in C
+            return export_live_lti_c(law, info, spec, precision, name)
         return export_lti_c(law, info, precision, name)
     from nanopos_control.laws.pi_squared import PISquared
     from nanopos_control.laws.repetitive import RepetitiveControl
