@@ -401,3 +401,161 @@ def test_exported_hysteresis_set_params_matches_the_python_change_and_refuses_as
     # the change shows: without it the second half would follow the exported law
     assert _relative(u_c[switch + 10:], run_program(compile_export(export_c(law, info), tmp_path / "h0"),
                                                      inputs)[switch + 10:]) > 1e-3
+
+
+# -- live set_params of the LTI laws (issue 25 item 3) -------------------------------------------------
+# (scheme, the accepted live change: field -> factor on the exported value)
+LIVE_CHANGES = {
+    "integral": {"integral_gain": 1.5},
+    "ppf": {"damping_gain": 0.8, "damping_frequency_hz": 1.1, "tracking_gain": 1.3},
+    "irc": {"damping_gain": 1.2, "feedthrough": 0.9, "tracking_gain": 0.7},
+    "iff": {"integral_gain": 1.3, "split_frequency_hz": 1.5},
+    "psd": {"integral_gain": 0.6},
+    "di": {"integral_gain": 1.4, "filter_cutoff_hz": 0.9},
+    "pi": {"proportional_gain": 1.5, "integral_gain": 0.5, "filter_cutoff_hz": 1.2},
+    "feedforward": {"linear_gain": 0.8},
+}
+
+
+def _node_reason(scheme: str, law: Any, field: str, value: float) -> str | None:
+    """Why the scheme's controller node refuses `field = value` (None: accepted): its parameter
+    descriptor's range (check_value), then the params' validated() and the law's set_params."""
+    import dataclasses
+    from importlib import import_module
+
+    from nanopos_plant.nodes.common import check_value, specs_from_dataclass
+
+    binding = import_module(f"nanopos_control.nodes.{scheme}_controller_node").BINDING
+    specs = {s.name: s for s in specs_from_dataclass(binding.params_type, binding.docs, law.params,
+                                                     binding.read_only)}
+    try:
+        check_value(specs[field], value)
+        replica = type(law)(law.params, law.sample_rate_hz)
+        replica.set_params(dataclasses.replace(law.params, **{field: value}))
+    except ValueError as error:
+        return str(error)
+    return None
+
+
+def _without_value(message: str) -> str:
+    """The node's message without the value it quotes (the C strings have none), in ASCII."""
+    import re
+
+    from nanopos_control.export.lti_c import ascii_text
+
+    message = re.sub(r" = \S+ is (below|above)", r" is \1", message)
+    return ascii_text(re.sub(r",? got \S+$", "", message))
+
+
+CHECK_DRIVER = r"""
+#include <stdio.h>
+#include "NAME.h"
+
+int main(void)
+{
+    NAME_params p;
+    int field;
+    double value;
+    const char *why;
+    while (scanf("%d %lf", &field, &value) == 2) {
+        p = NAME_exported_params;
+        switch (field) {
+FIELD_CASES
+        default: return 2;
+        }
+        why = NAME_check_params(&p);
+        printf("%s\n", why ? why : "(accepted)");
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("scheme", list(LIVE_CHANGES))
+def test_exported_lti_set_params_refuses_what_the_node_refuses(scheme: str, tmp_path: Path) -> None:
+    """Every live field against bad values (negative, 0, above the node's maximum, inf, NaN, the Nyquist
+    frequency for a filter): C's check_params refuses exactly what the node refuses, for the same reason."""
+    import math
+
+    from nanopos_control.export.lti_live import live_spec
+
+    law, info = build_law(scheme, default_values(scheme))
+    spec = live_spec(scheme, law)
+    assert spec is not None
+    where = tmp_path / scheme
+    name = f"nanopos_{scheme}"
+    compile_export(export_c(law, info), where)
+    cases = "\n".join(f"        case {i}: p.{f.name} = value; break;" for i, f in enumerate(spec.fields))
+    (where / "check.c").write_text(CHECK_DRIVER.replace("NAME", name).replace("FIELD_CASES", cases), encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "check", "check.c", f"{name}.c"], cwd=where, check=True, capture_output=True)
+    trials = []
+    for i, f in enumerate(spec.fields):
+        exported = float(getattr(law.params, f.name))
+        values = [-1.0, 0.0, 10.0 * f.maximum, math.inf, -math.inf, math.nan, 2.0 * exported]
+        if f.name == "filter_cutoff_hz":
+            values += [info.sample_rate_hz / 2, 0.9 * info.sample_rate_hz / 2]
+        trials += [(i, f.name, v) for v in values]
+    text = "\n".join(f"{i} {v!r}" for i, _, v in trials).replace("nan", "nan").replace("inf", "inf") + "\n"
+    out = subprocess.run([str(where / "check")], input=text, capture_output=True, text=True, check=True,
+                         timeout=30).stdout.splitlines()
+    assert len(out) == len(trials)
+    refused = 0
+    for (_, field, value), c_reason in zip(trials, out, strict=True):
+        node = _node_reason(scheme, law, field, value)
+        if node is None:
+            assert c_reason == "(accepted)", f"{field} = {value}: C refused ({c_reason}), the node accepts"
+        else:
+            refused += 1
+            assert c_reason == _without_value(node), f"{field} = {value}: node {node!r}, C {c_reason!r}"
+    assert refused >= 5 * len(spec.fields)  # the battery is mostly bad values (PI's k_p = 0 is valid)
+
+
+@pytest.mark.parametrize("scheme", list(LIVE_CHANGES))
+def test_exported_lti_set_params_gives_the_python_u_after_the_change(scheme: str, tmp_path: Path) -> None:
+    """A live change at sample k of a closed-loop run: the C u (the new law discretised in C) follows the
+    Python kernel's with the same set_params at the same sample; a refused set before it changes nothing."""
+    import dataclasses
+
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+
+    law, info = build_law(scheme, default_values(scheme))
+    inputs, _ = closed_loop_run(law, info)
+    switch = N_SAMPLES // 2
+    change = {k: factor * float(getattr(law.params, k)) for k, factor in LIVE_CHANGES[scheme].items()}
+    first = next(iter(change))
+    replay = type(law)(law.params, law.sample_rate_hz)
+    channels = law.measurement_channels
+    u_py = []
+    for k, row in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError):
+                replay.set_params(dataclasses.replace(law.params, **{first: -1.0}))
+            replay.set_params(dataclasses.replace(law.params, **change))
+        sample = StageSample(**{"displacement": 0.0,  # feed-forward: no measurement read
+                                **{ch: float(v) for ch, v in zip(channels, row[1:], strict=True)}})
+        u_py.append(replay.step(ReferenceSample(float(row[0])), sample))
+    good = " ".join(f"good.{k} = {v!r};" for k, v in change.items())
+    message, u_c = run_set_params_driver(export_c(law, info), tmp_path / scheme, f"nanopos_{scheme}",
+                                         inputs.shape[1], switch, good, f"bad.{first} = -1.0;", inputs)
+    assert message.startswith(f"{first} is below its minimum")
+    u_py_arr = np.array(u_py)
+    assert _relative(u_c, u_py_arr) <= DOUBLE_REL
+    # the change shows in u: the run without it differs after the switch
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{scheme}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], u_py_arr[switch + 1:]) > 1e-4
+
+
+def test_live_ranges_are_the_controller_nodes() -> None:
+    """The C range checks copy the nodes' parameter descriptors: they must not drift apart."""
+    from importlib import import_module
+
+    from nanopos_control.export.lti_live import live_spec
+
+    for scheme in LIVE_CHANGES:
+        law, _ = build_law(scheme, default_values(scheme))
+        spec = live_spec(scheme, law)
+        assert spec is not None
+        docs = import_module(f"nanopos_control.nodes.{scheme}_controller_node").BINDING.docs
+        for f in spec.fields:
+            _, unit, minimum, maximum = docs[f.name][:4]
+            assert (f.unit, f.minimum, f.maximum) == (unit, minimum, maximum), (scheme, f.name)

@@ -83,14 +83,14 @@ def live_spec(scheme: str, law: Any) -> LiveSpec | None:
     The ranges are the controller nodes' descriptors (nodes/<scheme>_controller_node.py `docs`)."""
     if scheme == "integral":
         return LiveSpec((_positive("integral_gain", "V/(m s)", 1e15),),
-                        (_require_positive("integral_gain", "k_i > 0, sec. 3.4.1"),), _INTEGRATOR)
+                        (_require_positive("integral_gain", "k_i > 0, §3.4.1"),), _INTEGRATOR)
     if scheme == "di":
         nyquist = law.sample_rate_hz / 2
         return LiveSpec((_positive("integral_gain", "V/(m s)", 1e15), _positive("filter_cutoff_hz", "Hz", 1e6)),
                         (_require_positive("integral_gain", "k_i > 0, (3.44)"),
-                         _require_positive("filter_cutoff_hz", "omega_c > 0, (3.45)"),
-                         (f"p->filter_cutoff_hz < FS / (({{real}})2.0)",
-                          f"filter_cutoff_hz must be below the Nyquist frequency {nyquist:g} Hz (sec. 3.4.6, "
+                         _require_positive("filter_cutoff_hz", "ω_c > 0, (3.45)"),
+                         ("p->filter_cutoff_hz < FS / (({real})2.0)",
+                          f"filter_cutoff_hz must be below the Nyquist frequency {nyquist:g} Hz (§3.4.6, "
                           "the filters are also the anti-aliasing filters)")),
                         _INTEGRATOR)
     if scheme == "psd":
@@ -104,8 +104,8 @@ def live_spec(scheme: str, law: Any) -> LiveSpec | None:
         return LiveSpec((_positive("damping_gain", "V/(m s^2)", 1e20), _positive("damping_ratio", "-", 10.0),
                          _positive("damping_frequency_hz", "Hz", 1e6), _positive("tracking_gain", "1/s", 1e9)),
                         (_require_positive("damping_gain", "k_d > 0, (3.18)"),
-                         _require_positive("damping_ratio", "zeta_d > 0, (3.18)"),
-                         _require_positive("damping_frequency_hz", "omega_d > 0, (3.18)"),
+                         _require_positive("damping_ratio", "ζ_d > 0, (3.18)"),
+                         _require_positive("damping_frequency_hz", "ω_d > 0, (3.18)"),
                          _require_positive("tracking_gain", "k_t > 0, (3.19)")),
                         ("w = TWO_PI * p->damping_frequency_hz;",  # PositivePositionFeedbackParams.damping_frequency
                          "ac[1][2] = w;", "ac[2][0] = w;", "ac[2][1] = -w;",
@@ -125,8 +125,8 @@ def live_spec(scheme: str, law: Any) -> LiveSpec | None:
         return LiveSpec((_positive("integral_gain", "V/(m s)", 1e15), _positive("force_scale", "m/V", 1e6),
                          _positive("split_frequency_hz", "Hz", 1e5)),
                         (_require_positive("integral_gain", "k_i > 0, (3.27)"),
-                         _require_positive("force_scale", "lambda > 0, (3.30)"),
-                         _require_positive("split_frequency_hz", "omega_f > 0, (3.28)")),
+                         _require_positive("force_scale", "λ > 0, (3.30)"),
+                         _require_positive("split_frequency_hz", "ω_f > 0, (3.28)")),
                         ("w = TWO_PI * p->split_frequency_hz;",  # IntegralForceFeedbackParams.split_frequency
                          "ac[0][1] = -ONE;", "ac[0][2] = -ONE;", "ac[1][1] = -w;", "ac[2][2] = -w;",
                          "bc[0][0] = p->integral_gain;", "bc[0][2] = p->integral_gain * p->force_scale;",
@@ -294,9 +294,9 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
                       f'        return "{f.name} is above its maximum {f.maximum:g}{unit}";\n    }}')
     for cond, reason in spec.rules:
         checks.append(f'    if (!({cond.replace("{real}", real)})) {{\n        return "{ascii_text(reason)}";\n    }}')
-    for f, _ in spec.fixed:
-        checks.append(f'    if (p->{f} != {name}_exported_params.{f}) {{\n        return "{f} is fixed in this export '
-                      f'(it sets the state order): export again to change it";\n    }}')
+    for fixed, _ in spec.fixed:
+        checks.append(f'    if (p->{fixed} != {name}_exported_params.{fixed}) {{\n        return "{fixed} is fixed in '
+                      f'this export (it sets the state order): export again to change it";\n    }}')
     build = "\n".join(f"    {line.replace('{real}', real)}" for line in spec.build)
     uses_w = any(line.startswith("w = ") for line in spec.build)
     after = "\n".join(f"    {line}" for line in spec.after)
