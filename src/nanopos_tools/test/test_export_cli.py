@@ -33,7 +33,8 @@ def test_export_from_a_tune_params_file_builds_and_runs(tmp_path: Path, capsys: 
     assert "state order 1" in capsys.readouterr().out
     header = (out / "nanopos_di.h").read_text(encoding="ascii")
     assert "fs = 50000.0 Hz" in header and "bilinear (Tustin)" in header
-    assert "integral_gain = 20000000000.0" in header and "BAKED IN" in header
+    assert "integral_gain = 20000000000.0" in header
+    assert "Live-tunable through nanopos_di_set_params: integral_gain, filter_cutoff_hz" in header
     assert "filter_cutoff_hz = 2150.0" in header  # the stage requirement is stated
     cc = shutil.which("cc")
     assert cc is not None
@@ -119,3 +120,31 @@ def test_rc_export_reads_the_rc_controller_names(tmp_path: Path, capsys: pytest.
     params = _params_file(tmp_path, "rc_controller", values)
     assert main(["export", "rc", "--params", str(params), "-o", str(tmp_path / "o2")]) == 1
     assert "rc needs reference_period_s" in capsys.readouterr().err
+
+
+def test_hysteresis_export_reads_the_compensator_names_and_says_what_it_does_not_export(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The hysteresis_compensator node's file (its estimators on, as by default): the compensator is
+    exported with the initial estimates fixed; the note names what is not used; the module needs -lm."""
+    from nanopos_control.export import default_values
+
+    values = {**default_values("hysteresis"), "adapt_hysteresis": True, "adapt_gain": True, "forgetting_rate": 3.0,
+              "integral_gain": 1e8}
+    params = _params_file(tmp_path, "hysteresis_compensator", values)
+    assert main(["export", "hysteresis", "--params", str(params), "-o", str(tmp_path / "o")]) == 0
+    captured = capsys.readouterr()
+    assert "adapt_hysteresis and adapt_gain true: the online estimators" in captured.err
+    unused = next(line for line in captured.err.splitlines() if "not used (they act on the estimators only)" in line)
+    assert "forgetting_rate" in unused and "integral_gain" not in unused
+    assert "nanopos_hysteresis.c -lm" in captured.out
+    header = (tmp_path / "o" / "nanopos_hysteresis.h").read_text(encoding="ascii")
+    assert "NOT exported: the online identification" in header and "integral_gain = 100000000.0" in header
+    cc = shutil.which("cc")
+    assert cc is not None
+    subprocess.run([cc, *CFLAGS, "-o", "law", "main.c", "nanopos_hysteresis.c", "-lm"], cwd=tmp_path / "o",
+                   check=True)
+    done = subprocess.run([str(tmp_path / "o" / "law")], input="1e-6 0\n2e-6 1e-6\n", text=True,
+                          capture_output=True, check=True)
+    law, _ = build_law("hysteresis", values)
+    u_py = [law.step(ReferenceSample(r), StageSample(w)) for r, w in ((1e-6, 0.0), (2e-6, 1e-6))]
+    np.testing.assert_allclose([float(v) for v in done.stdout.split()], u_py, rtol=1e-12)

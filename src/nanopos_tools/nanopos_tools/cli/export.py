@@ -27,8 +27,9 @@ def add_parser(subparsers: Any) -> None:
         "export", help="export a tuned control law as a C99 module (no dynamic memory, no libc but math.h)",
         description="Write <name>.h, <name>.c and an example main.c for SCHEME with the parameters of FILE "
                     "(a ROS 2 parameter file, e.g. from `nanopos tune SCHEME --write-params FILE`). The LTI "
-                    "laws' and RC's parameters are baked in (export again to change one); PI²'s stay live "
-                    "(set_params). See docs/export.md.")
+                    "laws' (but MRC's), PI²'s and the hysteresis compensation's live parameters stay live "
+                    "(set_params); MRC's and RC's are baked in (export again to change one); the hysteresis "
+                    "compensation is exported with fixed estimates (its online RLS is not). See docs/export.md.")
     parser.add_argument("scheme", choices=EXPORT_SCHEMES, metavar="SCHEME", help=f"one of {', '.join(EXPORT_SCHEMES)}")
     parser.add_argument("--params", required=True, metavar="FILE",
                         help="ROS 2 parameter file with a section for <scheme>_controller (or /**)")
@@ -106,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
         files = export_c(law, info, args.precision, args.name)
     except ValueError as error:
         raise CliError(f"{args.scheme}: {error}") from error
+    for note in info.notes:  # values of the file the export does not use, and why
+        print(f"note: {note}", file=sys.stderr)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -118,5 +121,6 @@ def run(args: argparse.Namespace) -> int:
     for target in written:
         print(f"  {target}")
     module = next(t.name for t in written if t.suffix == ".c" and t.name != "main.c")
-    print(f"build the example: cc -std=c99 -O2 -o {out / module[:-2]} {out / 'main.c'} {out / module}")
+    libm = " -lm" if "#include <math.h>" in files[module] else ""
+    print(f"build the example: cc -std=c99 -O2 -o {out / module[:-2]} {out / 'main.c'} {out / module}{libm}")
     return 0
