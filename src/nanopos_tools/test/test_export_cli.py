@@ -85,7 +85,7 @@ def test_a_file_without_the_node_section_is_refused(tmp_path: Path, capsys: pyte
 
 def test_a_scheme_not_exported_yet_is_a_usage_error(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as stop:
-        main(["export", "mrac", "--params", "x.yaml", "-o", str(tmp_path)])
+        main(["export", "creep", "--params", "x.yaml", "-o", str(tmp_path)])
     assert stop.value.code == 2
 
 

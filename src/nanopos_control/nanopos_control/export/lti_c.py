@@ -50,7 +50,8 @@ def products(row: NDArray[np.float64], names: Sequence[str], precision: str) -> 
     return [f"{_literal(v, precision)} * {n}" for v, n in zip(row, names, strict=True) if v != 0.0]
 
 
-_ASCII = {"§": "sec. ", "—": "-", "–": "-", "²": "^2", "·": "*", "µ": "u", "λ": "lambda", "ω": "w", "ζ": "zeta"}
+_ASCII = {"§": "sec. ", "—": "-", "–": "-", "²": "^2", "·": "*", "µ": "u", "λ": "lambda", "ω": "w", "ζ": "zeta",
+          "Γ": "Gamma"}
 
 
 def ascii_text(text: str) -> str:
@@ -220,6 +221,10 @@ def export_c(law: Any, info: ExportInfo, precision: str = "double", name: str | 
         from nanopos_control.export.hyst_c import export_hysteresis_c
 
         return export_hysteresis_c(law, info, precision, name)
+    if info.scheme == "mrac":
+        from nanopos_control.export.mrac_c import export_mrac_c
+
+        return export_mrac_c(law, info, precision, name)
     raise ValueError(f"{type(law).__name__} ({info.scheme}) is not an LTI law: its C export is not written yet")
 
 
@@ -235,6 +240,10 @@ def describe_state(law: Any) -> str:
 
     if isinstance(law, HysteresisCompensation):
         return "state eta_h, v_prev, u_c (fixed compensator parameters; estimators not exported)"
+    if hasattr(law, "estimator") and hasattr(law, "update_controller"):  # the MRAC of chapter 6
+        reg = law._regressor  # what the C mirrors (export/mrac_c.py)
+        return (f"filter bank of {law._ad.shape[0]} states, regressor filters of {reg._u_filter.a.shape[0]} + "
+                f"{reg._y_filter.a.shape[0]}, adaptive law of 17")
     return f"state order {len(law.sigma)} (sigma_1, sigma_2)"
 
 

@@ -6,4 +6,4 @@ from __future__ import annotations
 # then PI² with its anti-windup (§3.6), the linear feed-forward u = r/K (2.9) and plug-in repetitive
 # control around PI or DI (§4.3.1).
 EXPORT_SCHEMES: tuple[str, ...] = ("integral", "ppf", "irc", "iff", "psd", "di", "mrc", "pi", "pi2", "feedforward",
-                                   "rc", "hysteresis")
+                                   "rc", "hysteresis", "mrac")

@@ -184,6 +184,25 @@ def _hysteresis_scheme() -> ExportScheme:
                         "hysteresis_compensator")
 
 
+def _mrac_scheme() -> ExportScheme:
+    from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl
+    from nanopos_ident.laws.mrac_settings import MracSettings
+
+    def defaults(preset: StagePreset) -> dict[str, Any]:
+        # the mrac_controller node's defaults (nodes/mrac_controller_node.py _defaults, which imports rclpy):
+        # θ_p(0) from the preset (its no-payload twin), the projection box default_bounds(θ_p(0))
+        from nanopos_ident.laws.mrac import default_bounds
+        from nanopos_ident.laws.mrac_settings import initial_theta
+
+        theta0 = initial_theta(preset)
+        box = default_bounds(theta0)
+        return dataclasses.asdict(MracSettings(theta0=theta0, bounds_lower=box.lower, bounds_upper=box.upper))
+
+    return ExportScheme("mrac", "Indirect model reference adaptive control", "ch. 6, (E.1)-(E.6), (D.5)-(D.6)",
+                        ModelReferenceAdaptiveControl, MracSettings, lambda preset: {}, defaults,
+                        "table_6_1_payload", "mrac_controller")
+
+
 # The online estimators of the hysteresis compensator are not exported: these fields only act on them
 _HYSTERESIS_ESTIMATOR_FIELDS = ("adapt_hysteresis", "adapt_gain", "filter_cutoff_hz", "highpass_cutoff_hz",
                                 "forgetting_rate", "initial_covariance", "covariance_limit", "gain_forgetting_rate",
@@ -207,6 +226,8 @@ def export_scheme(name: str) -> ExportScheme:
         return _rc_scheme()
     if name == "hysteresis":
         return _hysteresis_scheme()
+    if name == "mrac":
+        return _mrac_scheme()
     if name in _LTI_REGISTRY:
         return _registry_scheme(name)
     raise ValueError(f"scheme {name!r} cannot be exported (yet); exportable: {', '.join(EXPORT_SCHEMES)}")
@@ -220,6 +241,11 @@ def _coerce(params_class: type, name: str, value: Any) -> Any:
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be true or false, got {value!r}")
         return value
+    if kind.startswith("tuple"):  # a list parameter (MRAC's theta0, bounds, Γ)
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                        for v in value):
+            raise ValueError(f"{name} must be a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
     if kind == "str":  # a choice (measurement_channel, voltage_derivative): validated() checks it
         if not isinstance(value, str):
             raise ValueError(f"{name} must be a name, got {value!r}")
@@ -272,6 +298,13 @@ def build_law(name: str, values: Mapping[str, Any], preset: StagePreset | str | 
                 if f.default is dataclasses.MISSING and f.name not in merged]
     if required:
         raise ValueError(f"{name} needs {', '.join(required)} (not in the parameter values)")
+    if name == "mrac":  # the node's MracSettings → MracParams (validated: the node's rules)
+        settings = scheme.params_class(**merged)
+        fs = float(stage.sample_rate_hz if sample_rate_hz is None else sample_rate_hz)
+        law = scheme.law_class(settings.mrac_params(), fs)
+        info = ExportInfo(name, scheme.title, scheme.thesis_section, stage.name, fs, dataclasses.asdict(settings),
+                          dict(law.stage_requirements()), command)
+        return law, info
     params = scheme.params_class(**merged).validated()
     notes: tuple[str, ...] = ()
     if name == "hysteresis":
