@@ -785,3 +785,31 @@ def test_exported_mrac_refuses_what_the_node_refuses(tmp_path: Path) -> None:
             assert c_reason != "(accepted)", f"{field}[{i}] = {value}: the node refuses ({node}), C accepts"
             assert c_reason.split()[0].split("[")[0] == node.split()[0].split("[")[0], (field, value, node, c_reason)
     assert refused >= len(trials) // 3
+
+
+@pytest.mark.parametrize("changes", [{"adaptive": False}, {"command_limit_v": 8.0}],
+                         ids=["fixed_parameters", "recovery"])
+def test_exported_mrac_fixed_mode_and_recovery_match_the_python_kernel(changes: dict, tmp_path: Path) -> None:
+    """The fixed-parameter MRC at θ_p(0) (adaptive false), and a command limit the loop crosses (8 V against
+    the triangle's ~20 V: the command is held, law and adaptive law restart from θ_p(0), as `_recover`)."""
+    law, info = build_law("mrac", {**default_values("mrac"), **changes})
+    inputs, u_python = _mrac_run(law, info, 3)
+    status = law.status
+    if "command_limit_v" in changes:
+        # seen: ~2300 held samples, the estimate projected to its bounds (153 samples) and 6 refused maps
+        assert status.level == "error" and "diverged" in status.reason
+        assert np.sum(np.diff(u_python) == 0.0) > 100 and np.max(np.abs(u_python)) <= changes["command_limit_v"]
+        assert status.projected_samples > 0 and status.rejected_updates > 0
+    else:
+        assert status.updates == 0 and np.all(law.controller_theta_p == np.asarray(law.params.theta0))
+    _, u_c, theta_c = _run_mrac_driver(law, info, "double", tmp_path / "run", inputs)
+    assert _relative(u_c, u_python) <= MRAC_DOUBLE_REL
+    assert (int(theta_c[3]), int(theta_c[4])) == (status.updates, status.rejected_updates)
+
+
+def test_mrac_ranges_are_the_mrac_controller_nodes() -> None:
+    from nanopos_control.export.mrac_c import RANGES
+    from nanopos_ident.nodes.mrac_controller_node import BINDING
+
+    for field, unit, minimum, maximum in RANGES:
+        assert BINDING.docs[field][1:4] == (unit, minimum, maximum), field
