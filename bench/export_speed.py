@@ -1,11 +1,14 @@
-"""ns per `step` of each exported C law (issue 25 item 4: the LTI laws and PI²), beside the per-sample
-budget at the thesis rate (10 µs at 100 kHz) and the Python kernel's `law.step` on the same machine.
+"""ns per `step` of each exported C law (issue 25 item 4: every export — the LTI laws, PI², RC, the
+hysteresis compensation and the MRAC), beside the per-sample budget at the thesis rate (10 µs at
+100 kHz) and the Python kernel's `law.step` on the same machine; and, where the module has them, ns per
+`set_params` (an LTI law's rebuilds and discretises its law in C) and per `update_controller` (the MRAC's
+θ_p → θ̄_c map, which also runs inside every N-th step: that step costs step + update).
 
 Each law (the default tuning of `nanopos_control.export.default_values`, on its chapter's stage) is
 exported in double and float, compiled with `cc -std=c99 -O2` as a separate object (the call is not
 inlined into the timing loop, as in a real ISR calling the module), and stepped 2,000,000 times on a
 cycled table of 4096 pseudo-random (r, y) of micrometre size; the timing driver (here only) uses
-POSIX clock_gettime. Best of 5 repeats (the machine is shared). ~10 s in all.
+POSIX clock_gettime. Best of 5 repeats (the machine is shared). ~30 s in all.
 """
 from __future__ import annotations
 
@@ -40,7 +43,7 @@ static double v[TABLE][@NIN@];
 
 int main(void)
 {
-    @NAME@_state s;
+    static @NAME@_state s; /* static: RC's delay line, the MRAC's filters */
     unsigned long seed = 12345u;
     volatile double sink = 0.0;
     double best = 1e300;
@@ -70,12 +73,41 @@ int main(void)
     }
     (void)sink;
     printf("%.3f\n", best);
+#ifdef HAS_SET_PARAMS
+    {   /* the same parameters again: the whole check-and-rebuild path */
+        @NAME@_params q = s.p;
+        struct timespec t0, t1;
+        long k;
+        const long n = 20000L;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (k = 0; k < n; ++k) {
+            if (@NAME@_set_params(&s, &q)) return 1;
+        }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        printf("%.3f\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n);
+    }
+#endif
+#ifdef HAS_UPDATE_CONTROLLER
+    {   /* the frame-boundary map (the MRAC's update_law) */
+        struct timespec t0, t1;
+        long k;
+        const long n = 20000L;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (k = 0; k < n; ++k) {
+            (void)@NAME@_update_controller(&s, 0);
+        }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        printf("%.3f\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n);
+    }
+#endif
     return 0;
 }
 """
 
 
-def c_ns_per_step(files: dict[str, str], n_inputs: int, where: pathlib.Path) -> float:
+def c_ns_per_step(files: dict[str, str], n_inputs: int, where: pathlib.Path) -> tuple[float, float | None,
+                                                                                     float | None]:
+    """(ns per step, ns per set_params or None, ns per update_controller or None)."""
     cc = shutil.which("cc")
     if cc is None:
         raise SystemExit("export_speed: no C compiler `cc` on this machine")
@@ -89,10 +121,18 @@ def c_ns_per_step(files: dict[str, str], n_inputs: int, where: pathlib.Path) -> 
               .replace("@ARGS@", ", ".join(f"{real}row[{j}]" for j in range(n_inputs))))
     (where / "bench.c").write_text(driver, encoding="ascii")
     flags = ["-std=c99", "-Wall", "-Werror", "-O2"]
+    header = files[f"{module}.h"]
+    has_set = f"{module}_set_params(" in header
+    has_update = f"{module}_update_controller(" in header
+    defines = (["-DHAS_SET_PARAMS"] if has_set else []) + (["-DHAS_UPDATE_CONTROLLER"] if has_update else [])
     subprocess.run([cc, *flags, "-c", f"{module}.c", "-o", "module.o"], cwd=where, check=True)
-    subprocess.run([cc, *flags, "-o", "bench", "bench.c", "module.o", "-lm"], cwd=where, check=True)
-    done = subprocess.run([str(where / "bench")], capture_output=True, text=True, check=True, timeout=120)
-    return float(done.stdout.strip())
+    subprocess.run([cc, *flags, *defines, "-o", "bench", "bench.c", "module.o", "-lm"], cwd=where, check=True)
+    done = subprocess.run([str(where / "bench")], capture_output=True, text=True, check=True, timeout=300)
+    values = [float(v) for v in done.stdout.split()]
+    step = values.pop(0)
+    set_ns = values.pop(0) if has_set else None
+    update_ns = values.pop(0) if has_update else None
+    return step, set_ns, update_ns
 
 
 def python_ns_per_step(law: Any) -> float:
@@ -111,21 +151,28 @@ def python_ns_per_step(law: Any) -> float:
 
 def main() -> None:
     print(f"budget per sample at 100 kHz: {BUDGET_NS:.0f} ns; C: best of {REPEATS} x {STEPS:,} steps")
-    print(f"{'scheme':12} {'C double':>10} {'C float':>10} {'Python':>10} {'double/budget':>14}  state")
+    print(f"{'scheme':12} {'C double':>10} {'C float':>10} {'Python':>10} {'double/budget':>14} "
+          f"{'set_params':>11} {'update':>10}  state")
     verdicts = []
     with tempfile.TemporaryDirectory() as tmp:
         for scheme in EXPORT_SCHEMES:
             law, info = build_law(scheme, default_values(scheme))
             n_inputs = 1 + len(law.measurement_channels)
             order = describe_state(law)
-            ns = {p: c_ns_per_step(export_c(law, info, p), n_inputs, pathlib.Path(tmp) / f"{scheme}_{p}")
-                  for p in ("double", "float")}
+            runs = {p: c_ns_per_step(export_c(law, info, p), n_inputs, pathlib.Path(tmp) / f"{scheme}_{p}")
+                    for p in ("double", "float")}
+            ns = {p: run[0] for p, run in runs.items()}
+            _, set_ns, update_ns = runs["double"]
             py = python_ns_per_step(law)
+            extra = (f"{set_ns:9.1f}ns" if set_ns is not None else f"{'-':>11}") + " " + \
+                (f"{update_ns:8.0f}ns" if update_ns is not None else f"{'-':>10}")
             print(f"{scheme:12} {ns['double']:8.2f}ns {ns['float']:8.2f}ns {py:8.0f}ns "
-                  f"{ns['double'] / BUDGET_NS:13.2%}  {order}")
-            verdicts.append((scheme, max(ns.values())))
+                  f"{ns['double'] / BUDGET_NS:13.2%} {extra}  {order}")
+            # the worst sample: a step that also runs the MRAC's map
+            verdicts.append((scheme, max(ns.values()) + (update_ns or 0.0)))
     for scheme, worst in verdicts:
-        print(f"{'PASS' if worst < BUDGET_NS else 'FAIL'}  {scheme}: {worst:.1f} ns per step < {BUDGET_NS:.0f} ns")
+        print(f"{'PASS' if worst < BUDGET_NS else 'FAIL'}  {scheme}: {worst:.1f} ns per step (worst sample) "
+              f"< {BUDGET_NS:.0f} ns")
 
 
 if __name__ == "__main__":
