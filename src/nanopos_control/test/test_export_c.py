@@ -813,3 +813,135 @@ def test_mrac_ranges_are_the_mrac_controller_nodes() -> None:
 
     for field, unit, minimum, maximum in RANGES:
         assert BINDING.docs[field][1:4] == (unit, minimum, maximum), field
+
+
+RC_PERIOD_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    static nanopos_rc_state s;
+    double r, y, period, advance;
+    long k = 0;
+    const char *why;
+    nanopos_rc_init(&s);
+    while (scanf("%lf %lf", &r, &y) == 2) {
+        if (k == SWITCH) {
+            why = nanopos_rc_set_period(&s, BAD_PERIOD, ADVANCE);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = nanopos_rc_set_period(&s, GOOD_PERIOD, ADVANCE);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)nanopos_rc_step(&s, (nanopos_rc_real)r, (nanopos_rc_real)y));
+        ++k;
+    }
+    (void)period;
+    (void)advance;
+    return 0;
+}
+"""
+
+RC_CHECK_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    double period, advance;
+    const char *why;
+    while (scanf("%lf %lf", &period, &advance) == 2) {
+        why = nanopos_rc_check_period((nanopos_rc_real)period, (nanopos_rc_real)advance);
+        printf("%s\n", why ? why : "(accepted)");
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("delay_filter", ["lagrange", "thiran"])
+def test_exported_rc_set_period_matches_the_python_change(delay_filter: str, tmp_path: Path) -> None:
+    """RC's live period (the rc_controller node's reference_period_s, `set_period`): a change half-way
+    through a learning run recomputes the delay taps in C as fractional_delay.py does; the C u follows the
+    Python kernel's with the same set_period at the same sample; a period the buffer cannot hold is refused."""
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+    from nanopos_plant.models.trajectories import ModifiedTriangle
+
+    period = 0.005
+    values = {**default_values("rc"), "reference_period_s": period, "max_period_s": 0.01,
+              "delay_filter": delay_filter}
+    law, info = build_law("rc", values)
+    fs = info.sample_rate_hz
+    n = int(6 * period * fs)
+    inputs, _ = closed_loop_run(law, info, n, ModifiedTriangle(1 * UM, 1 / period, fs))
+    switch, new_period, advance = n // 2, 0.00523, float(values["delay_advance_s"])
+    replay, _ = build_law("rc", values)
+    u_py = []
+    for k, (r, y) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match="does not fit the delay buffer"):
+                replay.set_period(0.02, advance)
+            old_taps = replay.discrete_form()[0].taps
+            replay.set_period(new_period, advance)
+            assert not np.array_equal(old_taps, replay.discrete_form()[0].taps)
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(y))))
+    where = tmp_path / delay_filter
+    compile_export(export_c(law, info), where)
+    driver = (RC_PERIOD_DRIVER.replace("SWITCH", str(switch)).replace("BAD_PERIOD", "0.02")
+              .replace("GOOD_PERIOD", repr(new_period)).replace("ADVANCE", repr(advance)))
+    (where / "driver.c").write_text(driver, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(f"{float(r)!r} {float(y)!r}" for r, y in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    assert out[switch].startswith("refused: period_s exceeds max_period_s 0.01 s")
+    u_c = np.array([float(v) for v in out if not v.startswith("refused: ")])
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{delay_filter}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], np.array(u_py)[switch + 1:]) > 1e-4  # the change shows
+
+
+def test_exported_rc_check_period_refuses_what_the_node_refuses(tmp_path: Path) -> None:
+    """reference_period_s / delay_advance_s against the rc_controller node: its descriptor ranges, the new
+    RepetitiveParams' validated(), then set_period (the delay line's limits)."""
+    import copy
+    import dataclasses
+    import math
+
+    from nanopos_control.nodes.rc_controller_node import RC_DOCS
+    from nanopos_plant.nodes.common import ParameterSpec, check_value
+
+    values = {**default_values("rc"), "reference_period_s": 0.005, "max_period_s": 0.01}
+    law, info = build_law("rc", values)
+    where = tmp_path / "rc"
+    compile_export(export_c(law, info), where)
+    (where / "check.c").write_text(RC_CHECK_DRIVER, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "check", "check.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    adv = float(values["delay_advance_s"])
+    trials = [(p, adv) for p in (-1.0, 0.0, math.inf, math.nan, 2e3, 0.011, 0.0099, 0.004, 1e-5, adv, 2 * adv)]
+    trials += [(0.005, a) for a in (-1.0, math.inf, 0.005, 0.0049999, 0.0, 1e4)]
+    out = subprocess.run([str(where / "check")], input="\n".join(f"{p!r} {a!r}" for p, a in trials) + "\n",
+                         capture_output=True, text=True, check=True, timeout=30).stdout.splitlines()
+    specs = {name: ParameterSpec(name, 0.0, doc[0], doc[1], doc[2], doc[3]) for name, doc in RC_DOCS.items()}
+    refused = 0
+    for (period, advance), c_reason in zip(trials, out, strict=True):
+        try:
+            check_value(specs["reference_period_s"], period)
+            check_value(specs["delay_advance_s"], advance)
+            dataclasses.replace(law.params, period_s=period, delay_advance_s=advance).validated()
+            copy.deepcopy(law).set_period(period, advance)
+            node = None
+        except ValueError as error:
+            node = str(error)
+        if node is None:
+            assert c_reason == "(accepted)", f"{period}, {advance}: C refused ({c_reason}), the node accepts"
+        else:
+            refused += 1
+            assert c_reason != "(accepted)", f"{period}, {advance}: the node refuses ({node}), C accepts"
+            assert c_reason.split()[0] == node.split()[0], (period, advance, node, c_reason)
+    assert refused >= 10

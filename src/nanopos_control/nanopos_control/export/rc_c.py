@@ -5,13 +5,17 @@ line (Lagrange FIR or Thiran all-pass, `fractional_delay.py`) and the inner law'
 each summed in numpy's order as in `lti_c` (so double agrees to rounding).
 
 Per sample (Fig. 4.5a): ē = (W_a r) − y; z = delay line read; [q, p] = C x + D z, x ← A x + B z;
-push ē + q; u = inner.step(r, y − p). Baked in at export time: the period (τ̃_p = τ_p − τ_δ sets the
-delay line's bulk delay and taps), Q, W_T, k_T and the inner gains; the buffer holds max_period_s.
+push ē + q; u = inner.step(r, y − p). Live: the period and τ_δ (`<name>_set_period`, as
+`RepetitiveControl.set_period`, the rc_controller node's reference_period_s / delay_advance_s: the
+delay line's bulk delay and taps are recomputed in C by the formulas of `fractional_delay.py`, the
+history kept). Baked in at export time: Q, W_T, k_T and the inner gains (their change redesigns
+Butterworth filters and rediscretises the inner law: export again); the buffer holds max_period_s.
 The exporter reads the RC block's discretised filters and delay line from its (private) attributes:
 they are what the Python step runs, and nowhere else public.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -28,6 +32,12 @@ from nanopos_control.export.lti_c import (
 )
 from nanopos_control.export.schemes import ExportInfo
 from nanopos_control.laws.base import LinearControlLaw
+
+
+def _lit(value: float, precision: str) -> str:
+    if not math.isfinite(value):
+        raise ValueError(f"a constant is {value}: the law cannot be exported")
+    return repr(float(value)) if precision == "double" else f"{float(np.float32(value)):.9e}f"
 
 
 def _lti_lines(a: NDArray[np.float64], b: NDArray[np.float64], c: NDArray[np.float64], d: NDArray[np.float64],
@@ -80,10 +90,11 @@ def export_rc_c(rc: Any, info: ExportInfo, precision: str = "double", name: str 
         f"States: prefilter {n_pre}, [Q; R] {n_qr}, inner law ({type(inner).__name__}) {n_in}, delay buffer"
         f" {capacity}{f' + {order} all-pass outputs' if thiran else ''}.",
         f"Precision: {precision}.",
-        f"Tuned on stage preset {info.preset}. Parameters (SI), BAKED IN at export time:",
+        f"Tuned on stage preset {info.preset}. Parameters (SI) as exported:",
         *[f"  {k} = {v!r}" for k, v in info.params.items()],
-        "There is no set_params (nor set_period): the filters and the delay taps are computed at export;",
-        "for another period or gain, export again.",
+        f"Live: reference_period_s and delay_advance_s through {name}_set_period (the node's range and the",
+        "checks of RepetitiveControl.set_period; the taps recomputed in C, the delay history kept).",
+        "BAKED IN: Q, W_T, k_T, the inner law's gains and filter; to change one, export again.",
     ]
     if info.stage_requirements:
         lines.append("The law relies on these stage settings (set them on the real signal chain):")
@@ -102,6 +113,9 @@ typedef {precision} {real};
 
 /* The law's state (about {8 if precision == 'double' else 4} x {capacity} bytes: make it static, not on a stack). */
 typedef struct {{
+    {real} taps[{order + 1}], den[{order + 1}]; /* the fractional delay (FractionalDelayLine) */
+    long bulk;
+    {real} period_s, delay_advance_s;  /* tau_p, tau_delta of the delay in use */
     {real} pre[{max(n_pre, 1)}];
     {real} qr[{max(n_qr, 1)}];
     {real} inner[{max(n_in, 1)}];
@@ -110,9 +124,15 @@ typedef struct {{
     long head;
 }} {name}_state;
 
-/* Put the law at rest (all states and the delay history 0); init and reset are the same. */
+/* Load the exported period and put the law at rest (all states and the delay history 0). */
 void {name}_init({name}_state *s);
+/* Back to rest, the period kept. */
 void {name}_reset({name}_state *s);
+/* NULL if tau_p = period_s, tau_delta = delay_advance_s (s) are valid, else the reason (the node's checks). */
+const char *{name}_check_period({real} period_s, {real} delay_advance_s);
+/* The new period now (between two steps): NULL on success, the delay history kept; else the reason,
+ * nothing changed. */
+const char *{name}_set_period({name}_state *s, {real} period_s, {real} delay_advance_s);
 /* One sample: u_k from r_k and y_k (m), then the state updates. */
 {real} {name}_step({name}_state *s, {real} r, {real} y);
 
@@ -131,14 +151,13 @@ void {name}_reset({name}_state *s);
     body.append("    long idx;")
     names = []
     for i in range(order + 1):
-        body.append(f"    idx = s->head - {bulk + i}L;")
+        body.append(f"    idx = s->head - s->bulk - {i}L;")
         body.append(f"    if (idx < 0) idx += {capacity}L;")
         body.append(f"    const {real} t{i} = s->buf[idx];")
         names.append(f"t{i}")
-    z = sum_text(products(taps, names, precision))
+    z = " + ".join(f"s->taps[{i}] * t{i}" for i in range(order + 1))
     if thiran:
-        den = np.asarray(line.denominator, dtype=float)[1:]
-        z = f"({z}) - ({sum_text(products(den, [f's->yhist[{k}]' for k in range(order)], precision))})"
+        z = f"({z}) - ({' + '.join(f's->den[{k + 1}] * s->yhist[{k}]' for k in range(order))})"
     body.append(f"    const {real} z = {z};")
     body += _lti_lines(aq, bq[:, None], cq, dq[:, None], "s->qr", ["z"], ["q", "p"], real, precision)
     if thiran:
@@ -153,12 +172,52 @@ void {name}_reset({name}_state *s);
     body += void_unused(body, locals_)
     body.append("    return u;")
     zero = "0.0" if precision == "double" else "0.0f"
+    period_too_long = f"period_s exceeds max_period_s {p.max_period_s!r} s: the delay buffer cannot hold one period"
+    delay_too_short = f"delay is below the {line.min_delay():.1f} samples a {line.method} line of order {order} needs"
+    delay_too_long = (f"delay does not fit the buffer of {capacity} samples (at most {line.max_delay():.3f})")
+    if thiran:  # bulk = max(1, round(d - N)) (round half to even, as Python's), a = thiran_coefficients(d - bulk)
+        combs = [math.comb(order, k) * (-1) ** k for k in range(order + 1)]
+        set_taps = "\n".join([
+            f"    frac = d - (({real}){order}.0);",
+            "    bulk = (long)frac; /* frac >= 0.5 here: truncation is floor */",
+            f"    if (frac - ({real})bulk > HALF_ || (frac - ({real})bulk == HALF_ && (bulk % 2L) == 1L)) {{",
+            "        ++bulk; /* round half to even */",
+            "    }",
+            "    if (bulk < 1L) bulk = 1L;",
+            "    frac = d - (" + real + ")bulk; /* the fractional-delay filter's delay D */",
+            f"    for (k = 0; k <= {order}; ++k) {{",
+            f"        {real} prod = (({real})1.0);",
+            f"        for (i = 0; i <= {order}; ++i) prod *= (frac - (({real}){order}.0) + (({real})i)) / "
+            f"(frac - (({real}){order}.0) + (({real})k) + (({real})i));",
+            "        s->den[k] = COMB_[k] * prod;",
+            "    }",
+            f"    for (k = 0; k <= {order}; ++k) s->taps[k] = s->den[{order} - k];",
+        ])
+        comb_text = ", ".join(f"(({real}){c}.0)" for c in combs)
+        set_taps = f"    static const {real} COMB_[{order + 1}] = {{{comb_text}}};\n" + set_taps
+    else:  # bulk = floor(d) - (L - 1)//2, taps = lagrange_coefficients(d - bulk, L)
+        set_taps = "\n".join([
+            f"    bulk = (long)d - {(order - 1) // 2}L; /* d > 0: truncation is floor */",
+            "    frac = d - (" + real + ")bulk;",
+            f"    for (n = 0; n <= {order}; ++n) s->taps[n] = (({real})1.0);",
+            f"    for (k = 0; k <= {order}; ++k) {{",
+            f"        for (n = 0; n <= {order}; ++n) {{",
+            f"            if (n != k) s->taps[n] *= (frac - (({real})k)) / (({real})(n - k));",
+            "        }",
+            "    }",
+        ])
     resets = [f"    for (i = 0; i < {max(n, 1)}; ++i) s->{field}[i] = ZERO;"
               for field, n in (("pre", n_pre), ("qr", n_qr), ("inner", n_in), ("yhist", order), ("buf", capacity))]
     source = f"""/* {name}.c - see {name}.h. Generated: mirrors RepetitiveControl.step (laws/repetitive.py). */
 #include "{name}.h"
 
 #define ZERO (({real}){zero})
+#define FS (({real}){_lit(fs, precision)})
+#define MAX_PERIOD (({real}){_lit(p.max_period_s, precision)})
+#define MIN_DELAY (({real}){_lit(line.min_delay(), precision)})
+#define MAX_DELAY (({real}){_lit(line.max_delay(), precision)})
+#define FINITE_(v) ((v) - (v) == ZERO) /* false for +-inf and NaN; no math.h */
+#define HALF_ (({real})0.5)
 
 void {name}_reset({name}_state *s)
 {{
@@ -167,9 +226,81 @@ void {name}_reset({name}_state *s)
     s->head = 0;
 }}
 
+static const {real} TAPS0[{order + 1}] = {{{", ".join(_lit(v, precision) for v in taps)}}};
+static const {real} DEN0[{order + 1}] = {{{", ".join(_lit(v, precision) for v in np.asarray(line.denominator))}}};
+
 void {name}_init({name}_state *s)
 {{
+    int i;
+    for (i = 0; i < {order + 1}; ++i) {{
+        s->taps[i] = TAPS0[i];
+        s->den[i] = DEN0[i];
+    }}
+    s->bulk = {bulk}L;
+    s->period_s = {_lit(p.period_s, precision)};
+    s->delay_advance_s = {_lit(p.delay_advance_s, precision)};
     {name}_reset(s);
+}}
+
+const char *{name}_check_period({real} period_s, {real} delay_advance_s)
+{{
+    {real} d;
+    if (!FINITE_(period_s)) {{ /* the node's ranges: reference_period_s (0, 1e3] s, delay_advance_s [0, 1e3] s */
+        return "reference_period_s must be finite";
+    }}
+    if (period_s < ZERO) {{
+        return "reference_period_s is below its minimum 0 s";
+    }}
+    if (period_s > (({real})1000.0)) {{
+        return "reference_period_s is above its maximum 1000 s";
+    }}
+    if (!FINITE_(delay_advance_s)) {{
+        return "delay_advance_s must be finite";
+    }}
+    if (delay_advance_s < ZERO) {{
+        return "delay_advance_s is below its minimum 0 s";
+    }}
+    if (delay_advance_s > (({real})1000.0)) {{
+        return "delay_advance_s is above its maximum 1000 s";
+    }}
+    if (!(period_s > ZERO)) {{ /* RepetitiveParams.validated, as the node builds the new params */
+        return "period_s must be finite and > 0 (4.6), (4.10)";
+    }}
+    if (period_s > MAX_PERIOD) {{
+        return "{period_too_long}";
+    }}
+    if (!(ZERO <= delay_advance_s && delay_advance_s < period_s)) {{ /* RepetitiveParams.validated */
+        return "delay_advance_s must lie in [0, period_s) (tau_delta in (0, tau_p), sec. 4.4.2)";
+    }}
+    d = (period_s - delay_advance_s) * FS; /* FractionalDelayLine.set_delay */
+    if (d < MIN_DELAY) {{
+        return "{delay_too_short}";
+    }}
+    if (d > MAX_DELAY) {{
+        return "{delay_too_long}";
+    }}
+    return 0;
+}}
+
+const char *{name}_set_period({name}_state *s, {real} period_s, {real} delay_advance_s)
+{{
+    const char *reason = {name}_check_period(period_s, delay_advance_s);
+    {real} d, frac;
+    long bulk;
+    int n, k, i;
+    if (reason) {{
+        return reason;
+    }}
+    d = (period_s - delay_advance_s) * FS;
+{set_taps}
+    s->bulk = bulk;
+    s->period_s = period_s;
+    s->delay_advance_s = delay_advance_s;
+    (void)frac;
+    (void)n;
+    (void)k;
+    (void)i;
+    return 0;
 }}
 
 {real} {name}_step({name}_state *s, {real} r, {real} y)
