@@ -945,3 +945,16 @@ def test_exported_rc_check_period_refuses_what_the_node_refuses(tmp_path: Path) 
             assert c_reason != "(accepted)", f"{period}, {advance}: the node refuses ({node}), C accepts"
             assert c_reason.split()[0] == node.split()[0], (period, advance, node, c_reason)
     assert refused >= 10
+
+
+def test_exported_pi_refuses_a_change_of_its_state_order(tmp_path: Path) -> None:
+    """PI's filter_order and reference_filter set the state order of the export: a set changing them is
+    refused (export again), which the node would accept; the old law stays in force."""
+    law, info = build_law("pi", default_values("pi"))
+    inputs, u_python = closed_loop_run(law, info, 400)
+    for bad in ("bad.filter_order = 3;", "bad.reference_filter = 0;"):
+        field = bad.split(".")[1].split(" ")[0]
+        message, u_c = run_set_params_driver(export_c(law, info), tmp_path / field, "nanopos_pi", 2, 200, "", bad,
+                                             inputs)
+        assert message == f"{field} is fixed in this export (it sets the state order): export again to change it"
+        assert _relative(u_c, u_python) <= DOUBLE_REL  # `good` is the exported set: nothing changed
