@@ -148,3 +148,28 @@ def test_hysteresis_export_reads_the_compensator_names_and_says_what_it_does_not
     law, _ = build_law("hysteresis", values)
     u_py = [law.step(ReferenceSample(r), StageSample(w)) for r, w in ((1e-6, 0.0), (2e-6, 1e-6))]
     np.testing.assert_allclose([float(v) for v in done.stdout.split()], u_py, rtol=1e-12)
+
+
+def test_mrac_export_reads_the_mrac_controller_names(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The MRAC from a file in the mrac_controller node's names (theta0 and the bounds as lists, as a
+    `nanopos param dump` writes them): compiled with -lm, it computes the kernel's first samples."""
+    from nanopos_control.export import default_values
+
+    values = {k: (list(v) if isinstance(v, tuple) else v) for k, v in default_values("mrac").items()}
+    params = _params_file(tmp_path, "mrac_controller", {**values, "sample_rate_hz": 40000.0})
+    assert main(["export", "mrac", "--params", str(params), "-o", str(tmp_path / "o")]) == 0
+    captured = capsys.readouterr()
+    assert "nanopos_mrac.c -lm" in captured.out and "adaptive law of 17" in captured.out
+    header = (tmp_path / "o" / "nanopos_mrac.h").read_text(encoding="ascii")
+    assert "nanopos_mrac_update_controller" in header and "fs = 40000.0 Hz" in header
+    cc = shutil.which("cc")
+    assert cc is not None
+    subprocess.run([cc, *CFLAGS, "-o", "law", "main.c", "nanopos_mrac.c", "-lm"], cwd=tmp_path / "o", check=True)
+    rows = [(1e-6 * k / 50, 0.9e-6 * k / 50) for k in range(50)]
+    done = subprocess.run([str(tmp_path / "o" / "law")], input="\n".join(f"{r!r} {y!r}" for r, y in rows) + "\n",
+                          text=True, capture_output=True, check=True)
+    law, _ = build_law("mrac", {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()},
+                       None, 40000.0)
+    u_py = [law.step(ReferenceSample(r), StageSample(y)) for r, y in rows]
+    np.testing.assert_allclose([float(v) for v in done.stdout.split()], u_py, rtol=1e-12, atol=1e-12 * max(
+        abs(u) for u in u_py))
