@@ -416,6 +416,7 @@ LIVE_CHANGES = {
     "di": {"integral_gain": 1.4, "filter_cutoff_hz": 0.9},
     "pi": {"proportional_gain": 1.5, "integral_gain": 0.5, "filter_cutoff_hz": 1.2},
     "feedforward": {"linear_gain": 0.8},
+    "mrc": {"plant_gain": 1.2, "plant_damping": 1.5, "plant_stiffness": 0.95},  # the nominal plant (3.49)
 }
 
 
@@ -947,14 +948,21 @@ def test_exported_rc_check_period_refuses_what_the_node_refuses(tmp_path: Path) 
     assert refused >= 10
 
 
-def test_exported_pi_refuses_a_change_of_its_state_order(tmp_path: Path) -> None:
-    """PI's filter_order and reference_filter set the state order of the export: a set changing them is
-    refused (export again), which the node would accept; the old law stays in force."""
-    law, info = build_law("pi", default_values("pi"))
+@pytest.mark.parametrize(("scheme", "bad_edits", "reason"), [
+    ("pi", ("bad.filter_order = 3;", "bad.reference_filter = 0;"), "it sets the state order"),
+    ("mrc", ("bad.filter_cutoff_hz = 2500.0;", "bad.observer_cutoff_hz = 2000.0;"),
+     "it sets the pieces of the synthesis (E.6)"),
+])
+def test_exported_set_params_refuses_a_change_of_what_is_fixed(scheme: str, bad_edits: tuple[str, ...], reason: str,
+                                                             tmp_path: Path) -> None:
+    """PI's filter_order and reference_filter set the state order of the export, MRC's cut-offs the pieces
+    of its Sylvester system: a set changing them is refused (export again), which the node would accept;
+    the old law stays in force."""
+    law, info = build_law(scheme, default_values(scheme))
     inputs, u_python = closed_loop_run(law, info, 400)
-    for bad in ("bad.filter_order = 3;", "bad.reference_filter = 0;"):
+    for bad in bad_edits:
         field = bad.split(".")[1].split(" ")[0]
-        message, u_c = run_set_params_driver(export_c(law, info), tmp_path / field, "nanopos_pi", 2, 200, "", bad,
-                                             inputs)
-        assert message == f"{field} is fixed in this export (it sets the state order): export again to change it"
+        message, u_c = run_set_params_driver(export_c(law, info), tmp_path / field, f"nanopos_{scheme}", 2, 200, "",
+                                             bad, inputs)
+        assert message == f"{field} is fixed in this export ({reason}): export again to change it"
         assert _relative(u_c, u_python) <= DOUBLE_REL  # `good` is the exported set: nothing changed

@@ -60,8 +60,10 @@ class LiveSpec:
     rules: tuple[tuple[str, str], ...]
     # C statements filling ac[i][j], bc[i][j], cc[j], dc[j] (zeroed before) from p->field, TWO_PI, FS
     build: tuple[str, ...]
-    fixed: tuple[tuple[str, str], ...] = ()  # (field, C type) of parameters fixed in the export
+    fixed: tuple[tuple[str, str], ...] = ()  # (field, C type) of parameters fixed in the export ("real": the real)
     after: tuple[str, ...] = ()  # C statements on the accepted change (old: the previous params, s)
+    helpers: str = ""  # C code at file scope the build calls ({real}: the real type)
+    fixed_reason: str = "it sets the state order"  # why the fixed fields cannot change in C
 
 
 def _positive(name: str, unit: str, maximum: float) -> LiveField:
@@ -138,7 +140,118 @@ def live_spec(scheme: str, law: Any) -> LiveSpec | None:
                         ("dc[0] = ONE / p->linear_gain;",))
     if scheme == "pi":
         return _pi_spec(law)
+    if scheme == "mrc":
+        return _mrc_spec(law)
     return None
+
+
+def _mrc_spec(law: Any) -> LiveSpec:
+    """MRC (§3.4.7): the nominal plant (b_0, a_1, a_0) is live — the map (E.5)–(E.6) is affine in (a_1, a_0)
+    for fixed cut-offs (ModelReferenceMap: one 13×13 solve), then the observer canonical realisation of
+    ModelReferenceDesign.controller_state_space(); the three cut-offs are fixed (they set S's pieces)."""
+    from nanopos_control.laws.model_reference import ModelReferenceMap
+
+    p = law.params
+    two_pi = 2.0 * np.pi  # ModelReferenceControl._synthesize
+    mapping = ModelReferenceMap(two_pi * p.filter_cutoff_hz, two_pi * p.reference_model_cutoff_hz,
+                                two_pi * p.observer_cutoff_hz)
+    w = mapping.frequency_scale
+    lam = np.asarray(mapping.lambda_poly, dtype=float)
+    n_s = mapping._s[0].shape[0]
+    n = lam.size - 1  # 6: θ_1, θ_2 have n entries, the law has n + 1 states
+    fields = (_positive("plant_gain", "m/(s^2 V)", 1e12), _positive("plant_damping", "1/s", 1e7),
+              _positive("plant_stiffness", "1/s^2", 1e14))
+    rules = (("p->plant_gain > ZERO", "plant_gain must be finite and > 0 (6.1): b_0 > 0 (k_p sign known, E.1)"),
+             ("p->plant_stiffness > ZERO", "plant_stiffness must be finite and > 0 (6.1): a_0 > 0"))
+    fixed = (("filter_cutoff_hz", "real"), ("reference_model_cutoff_hz", "real"), ("observer_cutoff_hz", "real"))
+
+    def arr(m: NDArray[np.float64]) -> str:
+        m = np.asarray(m, dtype=float)
+        if m.ndim == 1:
+            return "{" + ", ".join(_lit(v) for v in m) + "}"
+        return "{\n    " + ",\n    ".join(arr(row) for row in m) + "\n}"
+
+    helpers = f"""
+/* ModelReferenceMap (E.5)-(E.6) for the exported cut-offs: S = S0 + (a_1/w) S1 + (a_0/w^2) S2, p likewise */
+static const {{real}} MS0[{n_s}][{n_s}] = {arr(mapping._s[0])};
+static const {{real}} MS1[{n_s}][{n_s}] = {arr(mapping._s[1])};
+static const {{real}} MS2[{n_s}][{n_s}] = {arr(mapping._s[2])};
+static const {{real}} MP0[{n_s}] = {arr(mapping._p[0])};
+static const {{real}} MP1[{n_s}] = {arr(mapping._p[1])};
+static const {{real}} MP2[{n_s}] = {arr(mapping._p[2])};
+static const {{real}} LAMBDA_[{n + 1}] = {arr(lam)}; /* Lambda of (E.3) in s' */
+
+/* ModelReferenceDesign.controller_state_space() of the map's theta_c: 0 if (E.6) fails */
+static int mrc_design_(const {{real}} b0, const {{real}} a1, const {{real}} a0, {{real}} ac[{n + 1}][{n + 1}],
+                       {{real}} bc[{n + 1}][2])
+{{
+    {{real}} a[{n_s}][{n_s}], x[{n_s}], k_p, a1s, a0s, c0, th3, big, mag, t, den[{n + 2}], n_y[{n + 1}];
+    int i, j, k, best;
+    k_p = b0 * (({{real}}){_lit((mapping.filter_cutoff / w) ** 4)}) / (({{real}}){_lit(w ** 3)});
+    if (!(FINITE_(k_p) && k_p != ZERO)) return 0;
+    a1s = a1 / (({{real}}){_lit(w)});
+    a0s = a0 / (({{real}}){_lit(w ** 2)});
+    for (i = 0; i < {n_s}; ++i) {{
+        for (j = 0; j < {n_s}; ++j) a[i][j] = MS0[i][j] + a1s * MS1[i][j] + a0s * MS2[i][j];
+        x[i] = MP0[i] + a1s * MP1[i] + a0s * MP2[i];
+    }}
+    for (k = 0; k < {n_s}; ++k) {{ /* LU with partial pivoting (np.linalg.solve) */
+        best = k;
+        big = a[k][k] < ZERO ? -a[k][k] : a[k][k];
+        for (i = k + 1; i < {n_s}; ++i) {{
+            mag = a[i][k] < ZERO ? -a[i][k] : a[i][k];
+            if (mag > big) {{
+                big = mag;
+                best = i;
+            }}
+        }}
+        if (big == ZERO || !FINITE_(big)) return 0;
+        if (best != k) {{
+            for (j = 0; j < {n_s}; ++j) {{
+                t = a[k][j];
+                a[k][j] = a[best][j];
+                a[best][j] = t;
+            }}
+            t = x[k];
+            x[k] = x[best];
+            x[best] = t;
+        }}
+        for (i = k + 1; i < {n_s}; ++i) {{
+            a[i][k] /= a[k][k];
+            for (j = k + 1; j < {n_s}; ++j) a[i][j] -= a[i][k] * a[k][j];
+            x[i] -= a[i][k] * x[k];
+        }}
+    }}
+    for (i = {n_s} - 1; i >= 0; --i) {{
+        for (j = i + 1; j < {n_s}; ++j) x[i] -= a[i][j] * x[j];
+        x[i] /= a[i][i];
+    }}
+    for (i = 0; i < {n_s}; ++i) if (!FINITE_(x[i])) return 0;
+    th3 = x[{2 * n}] / k_p;
+    c0 = (({{real}}){_lit(mapping.k_m)}) / k_p; /* (E.5) */
+    /* controller_polynomials: D = s'(Lambda - theta_1' alpha), N_r = c_0 Lambda,
+       N_y = theta_2' alpha + theta_3 Lambda */
+    den[0] = LAMBDA_[0];
+    n_y[0] = th3 * LAMBDA_[0] + ZERO;
+    for (i = 1; i <= {n}; ++i) {{
+        den[i] = LAMBDA_[i] - x[i - 1];
+        n_y[i] = th3 * LAMBDA_[i] + x[{n} + i - 1] / k_p;
+    }}
+    den[{n + 1}] = ZERO;
+    for (i = 0; i <= {n}; ++i) {{ /* observer canonical form, A = w A~, B = B~ */
+        ac[i][0] = (({{real}}){_lit(w)}) * -den[i + 1];
+        if (i < {n}) ac[i][i + 1] = (({{real}}){_lit(w)});
+        bc[i][0] = c0 * LAMBDA_[i];
+        bc[i][1] = n_y[i];
+    }}
+    return 1;
+}}
+"""
+    build = ("if (!mrc_design_(p->plant_gain, p->plant_damping, p->plant_stiffness, ac, bc)) {",
+             "    return \"plant gives no model reference law ((E.6) singular or non-finite)\";",
+             "}",
+             "cc[0] = ONE;")
+    return LiveSpec(fields, rules, build, fixed, (), helpers, "it sets the pieces of the synthesis (E.6)")
 
 
 def _pi_spec(law: Any) -> LiveSpec:
@@ -223,14 +336,15 @@ def export_live_lti_c(law: Any, info: ExportInfo, spec: LiveSpec, precision: str
                                   f"Live-tunable through {name}_set_params: {', '.join(live)} (the node's range",
                                   "and validation; a refusal keeps the old values). The new continuous law is",
                                   "discretised in C as python-control's c2d (Tustin, LU solves); the state is kept.",
-                                  *([f"Fixed in this export (they set the state order): "
+                                  *([f"Fixed in this export ({spec.fixed_reason.replace('it sets', 'they set')}): "
                                      f"{', '.join(f for f, _ in spec.fixed)}; export again to change them."]
                                     if spec.fixed else []),
                               ]))
     comment = comment.replace("BAKED IN at export time:", "as exported:")
     comment = comment.replace(" * No dynamic memory, no library calls.", " * No dynamic memory, no library calls "
                               "(not even math.h).")
-    members = [f"    {real} {f.name};" for f in spec.fields] + [f"    {t} {f};" for f, t in spec.fixed]
+    members = [f"    {real} {f.name};" for f in spec.fields] + [f"    {real if t == 'real' else t} {f};"
+                                                                for f, t in spec.fixed]
     header = comment + f"""#ifndef {macro}_H
 #define {macro}_H
 
@@ -283,7 +397,8 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
         zeroing = f"    for (j = 0; j < {m}; ++j) dc[j] = ZERO; /* the continuous law of controller_lti() */"
     lit = lambda v: _literal(v, precision)  # noqa: E731
     exported = ",\n".join([f"    {lit(float(params[f]))} /* {f} */" for f in live]
-                          + [f"    {int(params[f])} /* {f} */" for f, _ in spec.fixed])
+                          + [f"    {lit(float(params[f])) if t == 'real' else int(params[f])} /* {f} */"
+                             for f, t in spec.fixed])
     checks = []
     for f in spec.fields:
         checks.append(f'    if (!FINITE_(p->{f.name})) {{\n        return "{f.name} must be finite";\n    }}')
@@ -296,7 +411,7 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
         checks.append(f'    if (!({cond.replace("{real}", real)})) {{\n        return "{ascii_text(reason)}";\n    }}')
     for fixed, _ in spec.fixed:
         checks.append(f'    if (p->{fixed} != {name}_exported_params.{fixed}) {{\n        return "{fixed} is fixed in '
-                      f'this export (it sets the state order): export again to change it";\n    }}')
+                      f'this export ({spec.fixed_reason}): export again to change it";\n    }}')
     build = "\n".join(f"    {line.replace('{real}', real)}" for line in spec.build)
     uses_w = any(line.startswith("w = ") for line in spec.build)
     after = "\n".join(f"    {line}" for line in spec.after)
@@ -309,6 +424,7 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
         step.append("    (void)s->x;")
     step.append("    return u;")
     tustin = _tustin_c(n, m, real) if n else ""
+    helpers = spec.helpers.replace("{real}", real)
     discretise_call = ("    if (!tustin_(ac, bc, cc, dc, ad, bd, cd, dd)) {\n"
                        "        return \"the discretisation failed (I - (T/2) A singular or a non-finite entry)\";\n"
                        "    }") if n else ("    dd[0] = dc[0];\n    if (!FINITE_(dd[0])) {\n"
@@ -344,7 +460,7 @@ static const {real} ad0_[{nn}][{nn}] = {ad0};
 static const {real} bd0_[{nn}][{mm}] = {bd0};
 static const {real} cd0_[{nn}] = {cd0};
 static const {real} dd0_[{mm}] = {dd0};
-{tustin}
+{tustin}{helpers}
 const char *{name}_check_params(const {name}_params *p)
 {{
 {chr(10).join(checks)}
