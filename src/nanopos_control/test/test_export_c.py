@@ -27,8 +27,9 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
 DOUBLE_REL = 1e-12
 # Float: the matrices rounded to float and float arithmetic (eps 6e-8) are a nearby law. Observed on
 # these 2500-sample runs, max |Δu| / max |u|: integral 7e-7, ppf 4e-7, irc 5e-7, iff 4.5e-6, psd 1.0e-6,
-# di 1.1e-6, mrc 3.3e-6, pi 8.4e-6, pi2 8.5e-8, feedforward 8.7e-8 (IFF's and PI's realisations carry
-# entries of 1e7–1e10 next to O(1) ones). 5e-5 (≈ 6x the worst, ~800 float eps) is the stated bound
+# di 1.1e-6, mrc 3.3e-6, pi 8.4e-6, pi2 8.5e-8, feedforward 8.7e-8, mrac 1.4e-5 (IFF's and PI's realisations carry
+# entries of 1e7–1e10 next to O(1) ones; the MRAC integrates its adaptive law in float). 5e-5 (3.5x the worst,
+# 6x the worst LTI law, ~800 float eps) is the stated bound
 # (docs/export.md); a broken float export is off by O(1). Longer runs drift further (an integrator sums
 # float rounding), see docs/export.md.
 FLOAT_REL = 5e-5
