@@ -26,13 +26,15 @@ def add_parser(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "export", help="export a tuned control law as a C99 module (no dynamic memory, no libc but math.h)",
         description="Write <name>.h, <name>.c and an example main.c for SCHEME with the parameters of FILE "
-                    "(a ROS 2 parameter file, e.g. from `nanopos tune SCHEME --write-params FILE`). The LTI "
-                    "laws' (but MRC's), PI²'s and the hysteresis compensation's live parameters stay live "
-                    "(set_params); MRC's and RC's are baked in (export again to change one); the hysteresis "
-                    "compensation is exported with fixed estimates (its online RLS is not). See docs/export.md.")
+                    "(a ROS 2 parameter file, e.g. from `nanopos tune SCHEME --write-params FILE`). Live "
+                    "parameters stay live (set_params; RC: set_period) with the node's checks; what sets a "
+                    "law's structure (MRC's cut-offs, PI's filter order, RC's filters and inner gains, the "
+                    "MRAC's cut-offs) is baked in: export again. The hysteresis compensation is exported with "
+                    "fixed estimates (its online RLS is not). See docs/export.md.")
     parser.add_argument("scheme", choices=EXPORT_SCHEMES, metavar="SCHEME", help=f"one of {', '.join(EXPORT_SCHEMES)}")
     parser.add_argument("--params", required=True, metavar="FILE",
-                        help="ROS 2 parameter file with a section for <scheme>_controller (or /**)")
+                        help="ROS 2 parameter file with a section for the scheme's controller node (<scheme>_controller; "
+                             "hysteresis: hysteresis_compensator) or /**")
     parser.add_argument("--plant", default=None,
                         help="stage preset or stage YAML file: the fields computed from the stage and the default "
                              "rate (default: the file's plant_preset, else the scheme's chapter stage)")
