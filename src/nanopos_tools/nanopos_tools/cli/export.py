@@ -33,8 +33,8 @@ def add_parser(subparsers: Any) -> None:
                     "fixed estimates (its online RLS is not). See docs/export.md.")
     parser.add_argument("scheme", choices=EXPORT_SCHEMES, metavar="SCHEME", help=f"one of {', '.join(EXPORT_SCHEMES)}")
     parser.add_argument("--params", required=True, metavar="FILE",
-                        help="ROS 2 parameter file with a section for the scheme's controller node (<scheme>_controller; "
-                             "hysteresis: hysteresis_compensator) or /**")
+                        help="ROS 2 parameter file with a section for the scheme's controller node "
+                             "(<scheme>_controller; hysteresis: hysteresis_compensator) or /**")
     parser.add_argument("--plant", default=None,
                         help="stage preset or stage YAML file: the fields computed from the stage and the default "
                              "rate (default: the file's plant_preset, else the scheme's chapter stage)")
