@@ -967,3 +967,99 @@ def test_exported_set_params_refuses_a_change_of_what_is_fixed(scheme: str, bad_
                                              bad, inputs)
         assert message == f"{field} is fixed in this export ({reason}): export again to change it"
         assert _relative(u_c, u_python) <= DOUBLE_REL  # `good` is the exported set: nothing changed
+
+
+RC_INNER_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    static nanopos_rc_state s;
+    nanopos_rc_inner_params good, bad;
+    double r, y;
+    long k = 0;
+    const char *why;
+    nanopos_rc_init(&s);
+    good = s.ip;
+    GOOD_EDITS
+    bad = good;
+    bad.integral_gain = -1.0;
+    while (scanf("%lf %lf", &r, &y) == 2) {
+        if (k == SWITCH) {
+            why = nanopos_rc_set_inner(&s, &bad);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = nanopos_rc_set_inner(&s, &good);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)nanopos_rc_step(&s, (nanopos_rc_real)r, (nanopos_rc_real)y));
+        ++k;
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("inner", ["pi", "di"])
+def test_exported_rc_set_inner_matches_the_python_change(inner: str, tmp_path: Path) -> None:
+    """RC's inner law live (the rc_controller node's inner gains): a change half-way through a learning run
+    is the kernel's inner.set_params then refresh_inner (the W_a copy rebuilt and restarted); the C u follows
+    the Python one; a negative k_i is refused by both."""
+    import dataclasses
+
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+    from nanopos_plant.models.trajectories import ModifiedTriangle
+
+    period = 0.005
+    values = {**default_values("rc"), "inner": inner, "reference_period_s": period, "max_period_s": 0.01}
+    if inner == "di":  # DI's fields only, with Table 4.2's k_i scaled down (DI has no proportional term)
+        values = {k: v for k, v in values.items() if k not in ("proportional_gain", "filter_order",
+                                                                 "reference_filter")}
+        values["integral_gain"] = 6e9
+    law, info = build_law("rc", values)
+    fs = info.sample_rate_hz
+    n = int(6 * period * fs)
+    inputs, _ = closed_loop_run(law, info, n, ModifiedTriangle(1 * UM, 1 / period, fs))
+    switch = n // 2
+    change = {"integral_gain": 0.7 * law.inner.params.integral_gain, "filter_cutoff_hz": 800.0}
+    if inner == "pi":
+        change["proportional_gain"] = 1.3 * law.inner.params.proportional_gain
+    replay, _ = build_law("rc", values)
+    u_py = []
+    for k, (r, y) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match="integral_gain must be"):
+                replay.inner.set_params(dataclasses.replace(replay.inner.params, integral_gain=-1.0))
+            replay.inner.set_params(dataclasses.replace(replay.inner.params, **change))
+            replay.refresh_inner()  # RepetitiveLoop.set_params
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(y))))
+    where = tmp_path / inner
+    compile_export(export_c(law, info), where)
+    good = " ".join(f"good.{k} = {v!r};" for k, v in change.items())
+    (where / "driver.c").write_text(RC_INNER_DRIVER.replace("SWITCH", str(switch)).replace("GOOD_EDITS", good),
+                                    encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(f"{float(r)!r} {float(y)!r}" for r, y in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    assert out[switch] == "refused: integral_gain is below its minimum 0 V/(m s)"
+    u_c = np.array([float(v) for v in out if not v.startswith("refused: ")])
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{inner}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], np.array(u_py)[switch + 1:]) > 1e-4  # the change shows
+
+
+def test_rc_inner_ranges_are_the_rc_controller_nodes() -> None:
+    from nanopos_control.export.lti_live import live_spec
+    from nanopos_control.nodes.rc_controller_node import DI_DOCS, PI_DOCS
+
+    for inner, docs in (("pi", PI_DOCS), ("di", DI_DOCS)):
+        law, _ = build_law(inner, default_values(inner))
+        spec = live_spec(inner, law)
+        assert spec is not None
+        for f in spec.fields:
+            assert docs[f.name][1:4] == (f.unit, f.minimum, f.maximum), (inner, f.name)

@@ -399,19 +399,7 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
     exported = ",\n".join([f"    {lit(float(params[f]))} /* {f} */" for f in live]
                           + [f"    {lit(float(params[f])) if t == 'real' else int(params[f])} /* {f} */"
                              for f, t in spec.fixed])
-    checks = []
-    for f in spec.fields:
-        checks.append(f'    if (!FINITE_(p->{f.name})) {{\n        return "{f.name} must be finite";\n    }}')
-        unit = f" {f.unit}" if f.unit else ""
-        checks.append(f'    if (p->{f.name} < (({real}){lit(f.minimum)})) {{\n'
-                      f'        return "{f.name} is below its minimum {f.minimum:g}{unit}";\n    }}')
-        checks.append(f'    if (p->{f.name} > (({real}){lit(f.maximum)})) {{\n'
-                      f'        return "{f.name} is above its maximum {f.maximum:g}{unit}";\n    }}')
-    for cond, reason in spec.rules:
-        checks.append(f'    if (!({cond.replace("{real}", real)})) {{\n        return "{ascii_text(reason)}";\n    }}')
-    for fixed, _ in spec.fixed:
-        checks.append(f'    if (p->{fixed} != {name}_exported_params.{fixed}) {{\n        return "{fixed} is fixed in '
-                      f'this export ({spec.fixed_reason}): export again to change it";\n    }}')
+    checks = check_lines(spec, real, precision, f"{name}_exported_params")
     build = "\n".join(f"    {line.replace('{real}', real)}" for line in spec.build)
     uses_w = any(line.startswith("w = ") for line in spec.build)
     after = "\n".join(f"    {line}" for line in spec.after)
@@ -516,16 +504,36 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p)
     return {f"{name}.h": header, f"{name}.c": source, "main.c": main}
 
 
+def check_lines(spec: LiveSpec, real: str, precision: str, exported: str) -> list[str]:
+    """The C of the node's checks of `spec`'s fields on `p`: finite, the descriptor's range, the law's
+    rules, the fixed fields unchanged against `exported` (a struct of the exported values)."""
+    lit = lambda v: _literal(v, precision)  # noqa: E731
+    checks = []
+    for f in spec.fields:
+        checks.append(f'    if (!FINITE_(p->{f.name})) {{\n        return "{f.name} must be finite";\n    }}')
+        unit = f" {f.unit}" if f.unit else ""
+        checks.append(f'    if (p->{f.name} < (({real}){lit(f.minimum)})) {{\n'
+                      f'        return "{f.name} is below its minimum {f.minimum:g}{unit}";\n    }}')
+        checks.append(f'    if (p->{f.name} > (({real}){lit(f.maximum)})) {{\n'
+                      f'        return "{f.name} is above its maximum {f.maximum:g}{unit}";\n    }}')
+    for cond, reason in spec.rules:
+        checks.append(f'    if (!({cond.replace("{real}", real)})) {{\n        return "{ascii_text(reason)}";\n    }}')
+    for fixed, _ in spec.fixed:
+        checks.append(f'    if (p->{fixed} != {exported}.{fixed}) {{\n        return "{fixed} is fixed in '
+                      f'this export ({spec.fixed_reason}): export again to change it";\n    }}')
+    return checks
+
+
 def ascii_text_block(lines: Sequence[str]) -> str:
     return "".join((" * " + ascii_text(line)).rstrip() + "\n" for line in lines)
 
 
-def _tustin_c(n: int, m: int, real: str) -> str:
+def _tustin_c(n: int, m: int, real: str, suffix: str = "") -> str:
     """scipy's cont2discrete(gbt, alpha = 1/2) for an n-state, m-input, 1-output law, in C."""
     return f"""
 /* LU factorisation with partial pivoting of an {n}x{n} matrix in place (as LAPACK dgetrf: the first
  * largest |pivot| of the column); 0 if singular. */
-static int lu_({real} a[{n}][{n}], int piv[{n}])
+static int lu{suffix}_({real} a[{n}][{n}], int piv[{n}])
 {{
     int i, j, k, best;
     {real} big, mag, t;
@@ -561,7 +569,7 @@ static int lu_({real} a[{n}][{n}], int piv[{n}])
 }}
 
 /* Solve (LU) x = b in place for one right-hand side (column `col` of the n x ncols array b). */
-static void lu_solve_({real} lu[{n}][{n}], const int piv[{n}], {real} *b, int stride)
+static void lu_solve{suffix}_({real} lu[{n}][{n}], const int piv[{n}], {real} *b, int stride)
 {{
     int i, j;
     {real} t;
@@ -582,7 +590,7 @@ static void lu_solve_({real} lu[{n}][{n}], const int piv[{n}], {real} *b, int st
 }}
 
 /* (ac, bc, cc, dc) -> (ad, bd, cd, dd) by the bilinear map at T = DT; 0 on failure. */
-static int tustin_({real} ac[{n}][{n}], {real} bc[{n}][{m}], const {real} cc[{n}],
+static int tustin{suffix}_({real} ac[{n}][{n}], {real} bc[{n}][{m}], const {real} cc[{n}],
                    const {real} dc[{m}], {real} ad[{n}][{n}], {real} bd[{n}][{m}], {real} cd[{n}], {real} dd[{m}])
 {{
     {real} ima[{n}][{n}], imat[{n}][{n}];
@@ -599,12 +607,12 @@ static int tustin_({real} ac[{n}][{n}], {real} bc[{n}][{m}], const {real} cc[{n}
         for (j = 0; j < {m}; ++j) bd[i][j] = DT * bc[i][j];
         cd[i] = cc[i];
     }}
-    if (!lu_(ima, piv) || !lu_(imat, pivt)) {{
+    if (!lu{suffix}_(ima, piv) || !lu{suffix}_(imat, pivt)) {{
         return 0;
     }}
-    for (j = 0; j < {n}; ++j) lu_solve_(ima, piv, &ad[0][j], {n});
-    for (j = 0; j < {m}; ++j) lu_solve_(ima, piv, &bd[0][j], {m});
-    lu_solve_(imat, pivt, cd, 1);
+    for (j = 0; j < {n}; ++j) lu_solve{suffix}_(ima, piv, &ad[0][j], {n});
+    for (j = 0; j < {m}; ++j) lu_solve{suffix}_(ima, piv, &bd[0][j], {m});
+    lu_solve{suffix}_(imat, pivt, cd, 1);
     for (j = 0; j < {m}; ++j) {{
         {real} cb = cc[0] * bd[0][j];
         for (k = 1; k < {n}; ++k) cb += cc[k] * bd[k][j];
