@@ -8,8 +8,10 @@ Per sample (Fig. 4.5a): ē = (W_a r) − y; z = delay line read; [q, p] = C x + 
 push ē + q; u = inner.step(r, y − p). Live: the period and τ_δ (`<name>_set_period`, as
 `RepetitiveControl.set_period`, the rc_controller node's reference_period_s / delay_advance_s: the
 delay line's bulk delay and taps are recomputed in C by the formulas of `fractional_delay.py`, the
-history kept). Baked in at export time: Q, W_T, k_T and the inner gains (their change redesigns
-Butterworth filters and rediscretises the inner law: export again); the buffer holds max_period_s.
+history kept) and the inner law's parameters (`<name>_set_inner`: its controller_lti() rebuilt and
+discretised in C as `lti_live` does, the W_a copy rebuilt and restarted as `refresh_inner`). Baked in
+at export time: Q, W_T, k_T (their change redesigns Butterworth filters: export again), the inner
+law's filter order; the buffer holds max_period_s.
 The exporter reads the RC block's discretised filters and delay line from its (private) attributes:
 they are what the Python step runs, and nowhere else public.
 """
