@@ -13,8 +13,10 @@ right without fused multiply-adds; `-std=c99` turns off GCC's contraction into F
 In float precision the entries are rounded to float and every operation is in float: a different,
 nearby law (the poles move by ~1e-7 relative); the tests state the bound observed per scheme.
 
-The module uses no dynamic memory and no library at all (an LTI step needs no math.h); parameters are
-baked in at export time: changing one means exporting again (there is no `set_params` for an LTI law).
+The module uses no dynamic memory and no library at all (an LTI step needs no math.h). This is the
+baked form (matrix entries as literals, no `set_params`), written for an LTI law that has no live form;
+every LTI scheme of `EXPORT_SCHEMES` has one (`lti_live.live_spec`: its parameters stay live), and
+`export_c` dispatches to it, to PI², RC, the hysteresis compensation and the MRAC.
 """
 from __future__ import annotations
 

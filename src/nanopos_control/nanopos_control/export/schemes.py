@@ -4,8 +4,9 @@ The chapter-3 schemes come from the tuning registry (`nanopos_control.tuning.reg
 params class and the fields computed from the stage, e.g. IFF's λ (3.30), MRC's truncated model
 (3.49)), so `nanopos export` builds exactly the law `nanopos tune` tuned. The modified PI law of
 chapter 4 (§4.3.2), PI² (§3.6), the linear feed-forward (2.9) and the plug-in repetitive control
-around PI or DI (§4.3.1, the rc_controller node's parameter names), which the tuner does not cover,
-are added here.
+around PI or DI (§4.3.1, the rc_controller node's parameter names), the hysteresis compensation of
+chapter 2 (the hysteresis_compensator node's names; exported with its estimators off) and the MRAC of
+chapter 6 (the mrac_controller node's `MracSettings`), which the tuner does not cover, are added here.
 """
 from __future__ import annotations
 
