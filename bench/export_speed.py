@@ -1,8 +1,9 @@
 """ns per `step` of each exported C law (issue 25 item 4: every export — the LTI laws, PI², RC, the
 hysteresis compensation and the MRAC), beside the per-sample budget at the thesis rate (10 µs at
 100 kHz) and the Python kernel's `law.step` on the same machine; and, where the module has them, ns per
-`set_params` (an LTI law's rebuilds and discretises its law in C) and per `update_controller` (the MRAC's
-θ_p → θ̄_c map, which also runs inside every N-th step: that step costs step + update).
+`set_params` (an LTI law's rebuilds and discretises its law in C; RC: `set_period`) and per
+`update_controller` (the MRAC's θ_p → θ̄_c map, which also runs inside every N-th step: that step
+costs step + update).
 
 Each law (the default tuning of `nanopos_control.export.default_values`, on its chapter's stage) is
 exported in double and float, compiled with `cc -std=c99 -O2` as a separate object (the call is not
@@ -87,6 +88,19 @@ int main(void)
         printf("%.3f\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n);
     }
 #endif
+#ifdef HAS_SET_PERIOD
+    {   /* RC: the same period again (the taps recomputed) */
+        struct timespec t0, t1;
+        long k;
+        const long n = 20000L;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (k = 0; k < n; ++k) {
+            if (@NAME@_set_period(&s, s.period_s, s.delay_advance_s)) return 1;
+        }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        printf("%.3f\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) / (double)n);
+    }
+#endif
 #ifdef HAS_UPDATE_CONTROLLER
     {   /* the frame-boundary map (the MRAC's update_law) */
         struct timespec t0, t1;
@@ -124,13 +138,17 @@ def c_ns_per_step(files: dict[str, str], n_inputs: int, where: pathlib.Path) -> 
     header = files[f"{module}.h"]
     has_set = f"{module}_set_params(" in header
     has_update = f"{module}_update_controller(" in header
-    defines = (["-DHAS_SET_PARAMS"] if has_set else []) + (["-DHAS_UPDATE_CONTROLLER"] if has_update else [])
+    has_period = f"{module}_set_period(" in header
+    if has_period:  # RC: its live change is the period (its set_inner rediscretises like an LTI set_params)
+        has_set = False
+    defines = ((["-DHAS_SET_PARAMS"] if has_set else []) + (["-DHAS_SET_PERIOD"] if has_period else [])
+               + (["-DHAS_UPDATE_CONTROLLER"] if has_update else []))
     subprocess.run([cc, *flags, "-c", f"{module}.c", "-o", "module.o"], cwd=where, check=True)
     subprocess.run([cc, *flags, *defines, "-o", "bench", "bench.c", "module.o", "-lm"], cwd=where, check=True)
     done = subprocess.run([str(where / "bench")], capture_output=True, text=True, check=True, timeout=300)
     values = [float(v) for v in done.stdout.split()]
     step = values.pop(0)
-    set_ns = values.pop(0) if has_set else None
+    set_ns = values.pop(0) if has_set or has_period else None
     update_ns = values.pop(0) if has_update else None
     return step, set_ns, update_ns
 
