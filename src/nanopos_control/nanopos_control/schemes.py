@@ -176,14 +176,14 @@ _BUILT_IN: tuple[SchemeEntry, ...] = (
            parameter_file="rc.yaml", generic=False, binding="nanopos_control.nodes.rc_controller_node:BINDINGS"),
     _entry("hysteresis", "Adaptive hysteresis compensation",
            "hysteresis_compensation:HysteresisCompensation:HysteresisCompensationParams", "hysteresis_compensator",
-           "§2.3, §2.5, §2.7", "Table 2.1 (5.0 µm @ 5.0 Hz)", short="HC", role="feedforward",
+           "§2.3, §2.5, §2.7", "Table 2.1 (5.0 µm @ 5.0 Hz)", short="HC", role="feedforward", exports_c=True,
            parameter_file="hysteresis.yaml", generic=False),
     _entry("creep", "Creep compensation", "creep_compensation:CreepCompensation:CreepCompensationParams",
            "creep_compensator", "appendix C.4", "none tabulated: the stage node's creep (5 %, 1 s)", short="CC",
            role="feedforward", parameter_file="creep.yaml", generic=False),
     _entry("mrac", "Indirect model reference adaptive control", "mrac:ModelReferenceAdaptiveControl:MracParams",
            "mrac_controller", "§6.4, appendix E.1", "Table 6.2, §6.4.2", short="MRAC", package="nanopos_ident",
-           parameter_file="mrac.yaml", generic=False),
+           exports_c=True, parameter_file="mrac.yaml", generic=False),
 )
 
 # Nodes that run no control law but ship a parameter file too (every node of the control suite has one).

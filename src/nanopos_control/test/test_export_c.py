@@ -17,7 +17,7 @@ from nanopos_plant.models.trajectories import FilteredSteps
 
 UM = 1e-6
 N_SAMPLES = 2500
-MATH_H = {"copysign", "copysignf", "fabs", "fabsf"}
+MATH_H = {"copysign", "copysignf", "fabs", "fabsf", "exp", "expf", "sqrt", "sqrtf", "acos", "acosf", "cos", "cosf"}
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
 # Double: the C program does the arithmetic of LinearControlLaw.step with the same doubles and the same
 # summation order; what can differ is numpy's BLAS (blocked or fused sums) in the last bit, and such a
@@ -27,8 +27,9 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2"]
 DOUBLE_REL = 1e-12
 # Float: the matrices rounded to float and float arithmetic (eps 6e-8) are a nearby law. Observed on
 # these 2500-sample runs, max |Δu| / max |u|: integral 7e-7, ppf 4e-7, irc 5e-7, iff 4.5e-6, psd 1.0e-6,
-# di 1.1e-6, mrc 3.3e-6, pi 8.4e-6, pi2 8.5e-8, feedforward 8.7e-8 (IFF's and PI's realisations carry
-# entries of 1e7–1e10 next to O(1) ones). 5e-5 (≈ 6x the worst, ~800 float eps) is the stated bound
+# di 1.1e-6, mrc 3.3e-6, pi 8.4e-6, pi2 8.5e-8, feedforward 8.7e-8, mrac 1.4e-5 (IFF's and PI's realisations carry
+# entries of 1e7–1e10 next to O(1) ones; the MRAC integrates its adaptive law in float). 5e-5 (3.5x the worst,
+# 6x the worst LTI law, ~800 float eps) is the stated bound
 # (docs/export.md); a broken float export is off by O(1). Longer runs drift further (an integrator sums
 # float rounding), see docs/export.md.
 FLOAT_REL = 5e-5
@@ -63,8 +64,9 @@ def compile_export(files: dict[str, str], where: Path) -> Path:
     module = next(name for name in files if name.endswith(".c") and name != "main.c")
     # the module alone: it must reference no library symbol at all (no libc, no libm)
     subprocess.run([_cc(), *CFLAGS, "-c", module, "-o", "module.o"], cwd=where, check=True, capture_output=True)
-    undefined = subprocess.run(["nm", "-u", "module.o"], cwd=where, check=True, capture_output=True,
-                               text=True).stdout.split()
+    undefined = [line.split()[-1] for line in subprocess.run(  # lines "U name"
+        ["nm", "-u", "module.o"], cwd=where, check=True, capture_output=True, text=True).stdout.splitlines()
+        if line.strip()]
     # ... but math.h (PI²'s copysign/fabs, which GCC inlines anyway)
     assert set(undefined) <= MATH_H, f"{module} calls into a library: {undefined}"
     subprocess.run([_cc(), *CFLAGS, "-o", "law", "main.c", module, "-lm"], cwd=where, check=True,
@@ -94,8 +96,9 @@ def _relative(u_c: np.ndarray, u_python: np.ndarray) -> float:
     return float(np.max(np.abs(u_c - u_python)) / np.max(np.abs(u_python)))
 
 
-# RC needs a periodic reference whose period its delay line holds: its own test below
-STEPPED = tuple(name for name in EXPORT_SCHEMES if name != "rc")
+# RC needs a periodic reference whose period its delay line holds, the hysteresis compensation a stage with
+# hysteresis and a feed-forward role: their own tests below
+STEPPED = tuple(name for name in EXPORT_SCHEMES if name not in ("rc", "hysteresis"))
 
 
 @pytest.mark.parametrize("scheme", STEPPED)
@@ -137,6 +140,8 @@ def test_bad_parameters_are_refused_with_the_reason() -> None:
     with pytest.raises(ValueError, match="needs filter_cutoff_hz"):
         build_law("di", {"integral_gain": 1e10})
     with pytest.raises(ValueError, match="cannot be exported"):
+        build_law("creep", {})  # appendix C.4's creep compensation: not exported (docs/export.md)
+    with pytest.raises(ValueError, match="mrac needs theta0, bounds_lower, bounds_upper"):
         build_law("mrac", {})
     with pytest.raises(ValueError, match="filter_order must be an integer"):
         build_law("pi2", {**default_values("pi2"), "filter_order": 2.5})
@@ -250,3 +255,811 @@ def test_exported_rc_matches_the_python_kernel_while_it_learns(delay_filter: str
     for precision, bound in (("double", DOUBLE_REL), ("float", RC_FLOAT_REL)):
         program = compile_export(export_c(law, info, precision), tmp_path / f"rc_{precision}")
         assert _relative(run_program(program, inputs), u_python) <= bound, precision
+
+
+SET_PARAMS_DRIVER = r"""
+#include <stdio.h>
+#include "NAME.h"
+
+int main(void)
+{
+    NAME_state s;
+    NAME_params good, bad;
+    const char *why;
+    double v[N_IN];
+    long k = 0;
+    int i;
+    NAME_init(&s);
+    good = s.p;
+    GOOD_EDITS
+    bad = good;
+    BAD_EDITS
+    for (;;) {
+        for (i = 0; i < N_IN; ++i) {
+            if (scanf("%lf", &v[i]) != 1) {
+                return 0;
+            }
+        }
+        if (k == SWITCH) {
+            why = NAME_set_params(&s, &bad);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = NAME_set_params(&s, &good);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)NAME_step(&s, STEP_ARGS));
+        ++k;
+    }
+}
+"""
+
+
+def run_set_params_driver(files: dict[str, str], where: Path, name: str, n_inputs: int, switch: int,
+                          good: str, bad: str, inputs: np.ndarray) -> tuple[str, np.ndarray]:
+    """Compile the export with a driver that, at sample `switch`, first tries `bad` (C statements on
+    `bad`, starting from `good`), which must be refused, then applies `good` (statements on `good`, from
+    the exported parameters); returns (the refusal line, u per sample)."""
+    compile_export(files, where)
+    driver = (SET_PARAMS_DRIVER.replace("NAME", name).replace("N_IN", str(n_inputs)).replace("SWITCH", str(switch))
+              .replace("GOOD_EDITS", good).replace("BAD_EDITS", bad)
+              .replace("STEP_ARGS", ", ".join(f"v[{i}]" for i in range(n_inputs))))
+    (where / "driver.c").write_text(driver, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", f"{name}.c", "-lm"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(" ".join(repr(float(v)) for v in row) for row in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    refused = [line for line in out if line.startswith("refused: ")]
+    assert len(refused) == 1, out[:3]
+    return refused[0][len("refused: "):], np.array([float(x) for x in out if not x.startswith("refused: ")])
+
+
+# Hysteresis compensation (CH inverse) in float: (2.11) divides by c and the observer's Lambert W runs in
+# float (eps 1.2e-7); the run below, observed: 1.6e-6 relative (double: 6.6e-15). Bound 1e-5 (6x); a broken
+# export is off by O(1).
+HYSTERESIS_FLOAT_REL = 1e-5
+
+
+def hysteresis_run(law: Any, info: Any, n: int = N_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs [r, w], u) of the compensator as the feed-forward law of a simulated Table 2.1 stage whose
+    actuator has the hysteresis of another Table 2.1 row (so the inverse does not cancel it exactly and
+    the integral action has work), driven by a 2 µm, 50 Hz sine: 2.5 periods, both observer branches."""
+    from nanopos_plant.models.hysteresis import ColemanHodgdon, table_2_1_params
+    from nanopos_plant.models.presets import as_preset
+    from nanopos_plant.models.trajectories import Sinusoid
+
+    preset = info.preset
+    actual = table_2_1_params("7.5um_5hz").on_stage(float(as_preset(preset).model.dc_gain()))
+    stage = SimulatedStage(preset, seed=7, input_nonlinearities=[ColemanHodgdon(actual)])
+    fs = stage.sample_rate_hz
+    loop = ClosedLoop(stage, Sinusoid(2 * UM, 50.0, fs), compiled=False, feedforward=[law])
+    rec = loop.run(n)
+    return np.column_stack([rec.r, getattr(rec, law.params.measurement_channel)]), rec.u
+
+
+def _hysteresis_law(**changes: Any) -> tuple[Any, Any]:
+    values = {**default_values("hysteresis"), "integral_gain": 1e8, **changes}  # k_i: stable here (2e9 is not)
+    return build_law("hysteresis", values)
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_exported_hysteresis_compensation_matches_the_python_kernel(precision: str, tmp_path: Path) -> None:
+    """The CH inverse (2.11) with its exact observer step (2.29)–(2.30) and the integral action (2.37):
+    the C u follows the Python kernel's on the r, w of a simulated run over both branches of (2.13)."""
+    law, info = _hysteresis_law()
+    inputs, u_python = hysteresis_run(law, info)
+    assert 0.5 < np.max(np.abs(u_python)) < 110.0
+    assert law.estimates()["eta_h"] != 0.0 and np.max(inputs[:, 0]) > 0 > np.min(inputs[:, 0])
+    program = compile_export(export_c(law, info, precision), tmp_path / f"hyst_{precision}")
+    u_c = run_program(program, inputs)
+    # the inverse is not the identity here: u departs from the linear r/K by the compensation
+    gain = law.estimates()["gain"]
+    assert np.max(np.abs(u_python - inputs[:, 0] / gain)) > 0.05 * np.max(np.abs(u_python))
+    bound = DOUBLE_REL if precision == "double" else HYSTERESIS_FLOAT_REL
+    assert _relative(u_c, u_python) <= bound
+
+
+def test_hysteresis_export_states_what_is_not_exported_and_keeps_the_estimators_off() -> None:
+    """The online RLS is not exported: a file with the estimators on exports the fixed initial estimates,
+    and the note and the header say so."""
+    law, info = _hysteresis_law(adapt_hysteresis=True, adapt_gain=True, forgetting_rate=3.0)
+    assert not law.params.adapt_hysteresis and not law.params.adapt_gain
+    assert any("adapt_hysteresis and adapt_gain true" in note for note in info.notes)
+    assert any("forgetting_rate" in note for note in info.notes)
+    header = export_c(law, info)["nanopos_hysteresis.h"]
+    assert "NOT exported: the online identification" in header
+    assert "adapt_hysteresis and adapt_gain true" in header
+    with pytest.raises(ValueError, match="integral_gain must be >= 0"):
+        _hysteresis_law(integral_gain=-1.0)
+
+
+def test_exported_hysteresis_set_params_matches_the_python_change_and_refuses_as_the_node(tmp_path: Path) -> None:
+    """A live change of integral_gain and compensate at sample k gives the u of the Python kernel with the
+    same change at the same sample; a negative k_i is refused by both (the old values stay in force)."""
+    import dataclasses
+
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+
+    law, info = _hysteresis_law()
+    inputs, _ = hysteresis_run(law, info)
+    switch = N_SAMPLES // 2
+    replay = HysteresisCompensation(law.params, law.sample_rate_hz)
+    good = dataclasses.replace(law.params, integral_gain=2e8, compensate=False)
+    u_py = []
+    for k, (r, w) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match=r"integral_gain must be >= 0 \(2.37\)") as refused:
+                replay.set_params(dataclasses.replace(good, integral_gain=-1.0))
+            assert replay.params == law.params
+            replay.set_params(good)
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(w))))
+    message, u_c = run_set_params_driver(
+        export_c(law, info), tmp_path / "hyst_set", "nanopos_hysteresis", 2, switch,
+        "good.integral_gain = 2e8; good.compensate = 0;", "bad.integral_gain = -1.0;", inputs)
+    assert str(refused.value).startswith(message) and message == "integral_gain must be >= 0 (2.37)"
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    # the change shows: without it the second half would follow the exported law
+    assert _relative(u_c[switch + 10:], run_program(compile_export(export_c(law, info), tmp_path / "h0"),
+                                                     inputs)[switch + 10:]) > 1e-3
+
+
+# -- live set_params of the LTI laws (issue 25 item 3) -------------------------------------------------
+# (scheme, the accepted live change: field -> factor on the exported value)
+LIVE_CHANGES = {
+    "integral": {"integral_gain": 1.5},
+    "ppf": {"damping_gain": 0.8, "damping_frequency_hz": 1.1, "tracking_gain": 1.3},
+    "irc": {"damping_gain": 1.2, "feedthrough": 0.9, "tracking_gain": 0.7},
+    "iff": {"integral_gain": 1.3, "split_frequency_hz": 1.5},
+    "psd": {"integral_gain": 0.6},
+    "di": {"integral_gain": 1.4, "filter_cutoff_hz": 0.9},
+    "pi": {"proportional_gain": 1.5, "integral_gain": 0.5, "filter_cutoff_hz": 1.2},
+    "feedforward": {"linear_gain": 0.8},
+    "mrc": {"plant_gain": 1.2, "plant_damping": 1.5, "plant_stiffness": 0.95},  # the nominal plant (3.49)
+}
+
+
+def _node_reason(scheme: str, law: Any, field: str, value: float) -> str | None:
+    """Why the scheme's controller node refuses `field = value` (None: accepted): its parameter
+    descriptor's range (check_value), then the params' validated() and the law's set_params."""
+    import dataclasses
+    from importlib import import_module
+
+    from nanopos_plant.nodes.common import check_value, specs_from_dataclass
+
+    binding = import_module(f"nanopos_control.nodes.{scheme}_controller_node").BINDING
+    specs = {s.name: s for s in specs_from_dataclass(binding.params_type, binding.docs, law.params,
+                                                     binding.read_only)}
+    try:
+        check_value(specs[field], value)
+        replica = type(law)(law.params, law.sample_rate_hz)
+        replica.set_params(dataclasses.replace(law.params, **{field: value}))
+    except ValueError as error:
+        return str(error)
+    return None
+
+
+def _without_value(message: str) -> str:
+    """The node's message without the value it quotes (the C strings have none), in ASCII."""
+    import re
+
+    from nanopos_control.export.lti_c import ascii_text
+
+    message = re.sub(r" = \S+ is (below|above)", r" is \1", message)
+    return ascii_text(re.sub(r",? got \S+$", "", message))
+
+
+CHECK_DRIVER = r"""
+#include <stdio.h>
+#include "NAME.h"
+
+int main(void)
+{
+    NAME_params p;
+    int field;
+    double value;
+    const char *why;
+    while (scanf("%d %lf", &field, &value) == 2) {
+        p = NAME_exported_params;
+        switch (field) {
+FIELD_CASES
+        default: return 2;
+        }
+        why = NAME_check_params(&p);
+        printf("%s\n", why ? why : "(accepted)");
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("scheme", list(LIVE_CHANGES))
+def test_exported_lti_set_params_refuses_what_the_node_refuses(scheme: str, tmp_path: Path) -> None:
+    """Every live field against bad values (negative, 0, above the node's maximum, inf, NaN, the Nyquist
+    frequency for a filter): C's check_params refuses exactly what the node refuses, for the same reason."""
+    import math
+
+    from nanopos_control.export.lti_live import live_spec
+
+    law, info = build_law(scheme, default_values(scheme))
+    spec = live_spec(scheme, law)
+    assert spec is not None
+    where = tmp_path / scheme
+    name = f"nanopos_{scheme}"
+    compile_export(export_c(law, info), where)
+    cases = "\n".join(f"        case {i}: p.{f.name} = value; break;" for i, f in enumerate(spec.fields))
+    (where / "check.c").write_text(CHECK_DRIVER.replace("NAME", name).replace("FIELD_CASES", cases), encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "check", "check.c", f"{name}.c"], cwd=where, check=True, capture_output=True)
+    trials = []
+    for i, f in enumerate(spec.fields):
+        exported = float(getattr(law.params, f.name))
+        values = [-1.0, 0.0, 10.0 * f.maximum, math.inf, -math.inf, math.nan, 2.0 * exported]
+        if f.name == "filter_cutoff_hz":
+            values += [info.sample_rate_hz / 2, 0.9 * info.sample_rate_hz / 2]
+        trials += [(i, f.name, v) for v in values]
+    text = "\n".join(f"{i} {v!r}" for i, _, v in trials).replace("nan", "nan").replace("inf", "inf") + "\n"
+    out = subprocess.run([str(where / "check")], input=text, capture_output=True, text=True, check=True,
+                         timeout=30).stdout.splitlines()
+    assert len(out) == len(trials)
+    refused = 0
+    for (_, field, value), c_reason in zip(trials, out, strict=True):
+        node = _node_reason(scheme, law, field, value)
+        if node is None:
+            assert c_reason == "(accepted)", f"{field} = {value}: C refused ({c_reason}), the node accepts"
+        else:
+            refused += 1
+            assert c_reason == _without_value(node), f"{field} = {value}: node {node!r}, C {c_reason!r}"
+    assert refused >= 5 * len(spec.fields)  # the battery is mostly bad values (PI's k_p = 0 is valid)
+
+
+@pytest.mark.parametrize("scheme", list(LIVE_CHANGES))
+def test_exported_lti_set_params_gives_the_python_u_after_the_change(scheme: str, tmp_path: Path) -> None:
+    """A live change at sample k of a closed-loop run: the C u (the new law discretised in C) follows the
+    Python kernel's with the same set_params at the same sample; a refused set before it changes nothing."""
+    import dataclasses
+
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+
+    law, info = build_law(scheme, default_values(scheme))
+    inputs, _ = closed_loop_run(law, info)
+    switch = N_SAMPLES // 2
+    change = {k: factor * float(getattr(law.params, k)) for k, factor in LIVE_CHANGES[scheme].items()}
+    first = next(iter(change))
+    replay = type(law)(law.params, law.sample_rate_hz)
+    channels = law.measurement_channels
+    u_py = []
+    for k, row in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError):
+                replay.set_params(dataclasses.replace(law.params, **{first: -1.0}))
+            replay.set_params(dataclasses.replace(law.params, **change))
+        sample = StageSample(**{"displacement": 0.0,  # feed-forward: no measurement read
+                                **{ch: float(v) for ch, v in zip(channels, row[1:], strict=True)}})
+        u_py.append(replay.step(ReferenceSample(float(row[0])), sample))
+    good = " ".join(f"good.{k} = {v!r};" for k, v in change.items())
+    message, u_c = run_set_params_driver(export_c(law, info), tmp_path / scheme, f"nanopos_{scheme}",
+                                         inputs.shape[1], switch, good, f"bad.{first} = -1.0;", inputs)
+    assert message.startswith(f"{first} is below its minimum")
+    u_py_arr = np.array(u_py)
+    assert _relative(u_c, u_py_arr) <= DOUBLE_REL
+    # the change shows in u: the run without it differs after the switch
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{scheme}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], u_py_arr[switch + 1:]) > 1e-4
+
+
+def test_live_ranges_are_the_controller_nodes() -> None:
+    """The C range checks copy the nodes' parameter descriptors: they must not drift apart."""
+    from importlib import import_module
+
+    from nanopos_control.export.lti_live import live_spec
+
+    for scheme in LIVE_CHANGES:
+        law, _ = build_law(scheme, default_values(scheme))
+        spec = live_spec(scheme, law)
+        assert spec is not None
+        docs = import_module(f"nanopos_control.nodes.{scheme}_controller_node").BINDING.docs
+        for f in spec.fields:
+            _, unit, minimum, maximum = docs[f.name][:4]
+            assert (f.unit, f.minimum, f.maximum) == (unit, minimum, maximum), (scheme, f.name)
+
+
+# -- the MRAC of chapter 6 (issue 25 item 2) -------------------------------------------------------------
+MRAC_FRAME = 1000  # samples per frame (chapter6.FRAME): update_controller at every frame boundary, as the node
+MRAC_FRAMES = 10  # 0.25 s at 40 kHz: 10 frames, 260 maps θ_p → θ̄_c
+# Double: the C does the kernel's arithmetic in the kernel's order, except where numpy/LAPACK choose theirs
+# (the bank's 13×13 product, the 13×13 solve of (E.6), the 3×3 eigenvalues of the stiffness check); those
+# last-bit differences enter the adaptive law, whose forgetting (κ_f = 2/s) and the map's smoothness keep
+# them from growing: observed max |Δu| / max |u| 9.4e-14 over 10 frames and flat (9.7e-14) over 40 frames
+# (1 s, 1040 maps). The issue's 1e-12 (10x the observed, no growth seen) is the bound.
+MRAC_DOUBLE_REL = 1e-12
+# Float: the adaptive law integrates in float; the difference grows slowly with the run (observed 3.4e-5
+# after 10 frames, 5.2e-5 after 40). Bound 2e-4 for the 10-frame run (6x).
+MRAC_FLOAT_REL = 2e-4
+
+MRAC_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_mrac.h"
+
+int main(void)
+{
+    static nanopos_mrac_state s;
+    nanopos_mrac_params good, bad;
+    double r, y;
+    long k = 0;
+    const char *why;
+    nanopos_mrac_init(&s);
+    good = s.p;
+    GOOD_EDITS
+    bad = good;
+    BAD_EDITS
+    while (scanf("%lf %lf", &r, &y) == 2) {
+        if (k == SWITCH) {
+            why = nanopos_mrac_set_params(&s, &bad);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = nanopos_mrac_set_params(&s, &good);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)nanopos_mrac_step(&s, (nanopos_mrac_real)r, (nanopos_mrac_real)y));
+        if (++k % FRAME == 0) {
+            (void)nanopos_mrac_update_controller(&s, &why);
+        }
+    }
+    printf("theta %.17g %.17g %.17g %ld %ld\n", (double)s.theta_used[0], (double)s.theta_used[1],
+           (double)s.theta_used[2], s.updates, s.rejected_updates);
+    return 0;
+}
+"""
+
+
+def _mrac_run(law: Any, info: Any, frames: int = MRAC_FRAMES, change: Any = None,
+              switch_frame: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs [r, y], u) of the MRAC on the Table 6.1 stage with payload (its node's default plant), a
+    3 µm 50 Hz triangle (fig. 6.8's), update_controller at every frame boundary; `change` (MracParams)
+    applied by set_params at the start of frame `switch_frame`."""
+    from nanopos_plant.models.trajectories import ModifiedTriangle
+
+    stage = SimulatedStage(info.preset, seed=3)
+    stage.apply_requirements(info.stage_requirements)
+    fs = stage.sample_rate_hz
+    loop = ClosedLoop(stage, ModifiedTriangle(3 * UM, 50.0, fs, linear_fraction=1.0), compiled=False,
+                      feedback=[law], frame_size=MRAC_FRAME)
+    rs, ys, us = [], [], []
+    for i in range(frames):
+        if i == switch_frame:
+            law.set_params(change)
+        frame = loop.run_frame()
+        law.update_controller()
+        rs.append(frame.r)
+        ys.append(frame.displacement)
+        us.append(frame.u)
+    return np.column_stack([np.concatenate(rs), np.concatenate(ys)]), np.concatenate(us)
+
+
+def _run_mrac_driver(law: Any, info: Any, precision: str, where: Path, inputs: np.ndarray, good: str = "",
+                     bad: str = "", switch: int = -1) -> tuple[list[str], np.ndarray, list[str]]:
+    compile_export(export_c(law, info, precision), where)
+    driver = (MRAC_DRIVER.replace("GOOD_EDITS", good).replace("BAD_EDITS", bad).replace("SWITCH", str(switch))
+              .replace("FRAME", str(MRAC_FRAME)))
+    (where / "driver.c").write_text(driver, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", "nanopos_mrac.c", "-lm"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(f"{float(r)!r} {float(y)!r}" for r, y in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    refused = [line[len("refused: "):] for line in out if line.startswith("refused: ")]
+    theta = next(line for line in out if line.startswith("theta ")).split()[1:]
+    u = np.array([float(line) for line in out if not line.startswith(("refused: ", "theta "))])
+    return refused, u, theta
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+def test_exported_mrac_matches_the_python_kernel_while_it_adapts(precision: str, tmp_path: Path) -> None:
+    """Chapter 6's MRAC on its stage: the adaptive law moves θ_p (b_0 from the no-payload value towards
+    the payload's), 260 maps θ_p → θ̄_c run; the C u follows the Python kernel's, and so does θ_p in use."""
+    law, info = build_law("mrac", default_values("mrac"))
+    inputs, u_python = _mrac_run(law, info)
+    status = law.status
+    assert status.level == "ok" and status.updates == MRAC_FRAMES * (MRAC_FRAME // 40 + 1)
+    theta_py = law.controller_theta_p
+    assert abs(theta_py[0] / law.params.theta0[0] - 1) > 0.1  # it adapted: b_0 moved by > 10 %
+    assert 1.0 < np.max(np.abs(u_python)) < 110.0
+    _, u_c, theta_c = _run_mrac_driver(law, info, precision, tmp_path / precision, inputs)
+    bound = MRAC_DOUBLE_REL if precision == "double" else MRAC_FLOAT_REL
+    assert _relative(u_c, u_python) <= bound
+    assert int(theta_c[3]) == status.updates and int(theta_c[4]) == 0
+    np.testing.assert_allclose([float(v) for v in theta_c[:3]], theta_py, rtol=1e3 * bound)
+
+
+def test_exported_mrac_set_params_matches_the_python_change(tmp_path: Path) -> None:
+    """A live change of the adaptive law's tuning at a frame boundary (Γ, κ_f, the update interval) gives
+    the Python kernel's u with the same set_params; a refused κ_f keeps everything."""
+    import dataclasses
+
+    from nanopos_ident.laws.mrac_settings import MracSettings
+
+    values = default_values("mrac")
+    law, info = build_law("mrac", values)
+    switch_frame = 4
+    new_settings = MracSettings(**{**values, "adaptive_gain_thesis": (1e7, 100.0, 2e7), "forgetting_factor": 4.0,
+                                   "controller_update_samples": 25})
+    with pytest.raises(ValueError, match="forgetting_factor"):
+        law.set_params(dataclasses.replace(new_settings, forgetting_factor=-1.0).mrac_params())
+    inputs, u_python = _mrac_run(law, info, 8, new_settings.mrac_params(), switch_frame)
+    replay_law, _ = build_law("mrac", values)
+    refused, u_c, _ = _run_mrac_driver(
+        replay_law, info, "double", tmp_path / "set", inputs,
+        "good.adaptive_gain_thesis[0] = 1e7; good.adaptive_gain_thesis[1] = 100.0; "
+        "good.adaptive_gain_thesis[2] = 2e7; good.forgetting_factor = 4.0; good.controller_update_samples = 25;",
+        "bad.forgetting_factor = -1.0;", switch_frame * MRAC_FRAME)
+    assert refused == ["forgetting_factor is below its minimum 0 1/s"]
+    assert _relative(u_c, u_python) <= MRAC_DOUBLE_REL
+    unchanged_law, _ = build_law("mrac", values)
+    _, u_unchanged, _ = _run_mrac_driver(unchanged_law, info, "double", tmp_path / "unchanged", inputs)
+    assert _relative(u_unchanged, u_python) > 1e-6  # the change shows
+
+
+MRAC_CHECK_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_mrac.h"
+
+int main(void)
+{
+    nanopos_mrac_params p;
+    int field, index;
+    double value;
+    const char *why;
+    while (scanf("%d %d %lf", &field, &index, &value) == 3) {
+        p = nanopos_mrac_exported_params;
+        switch (field) {
+        case 0: p.adaptive_gain_thesis[index] = value; break;
+        case 1: p.forgetting_factor = value; break;
+        case 2: p.alpha0 = value; break;
+        case 3: p.bounds_lower[index] = value; break;
+        case 4: p.bounds_upper[index] = value; break;
+        case 5: p.controller_update_samples = (long)value; break;
+        case 6: p.command_limit_v = value; break;
+        case 7: p.max_estimate_rate = value; break;
+        default: return 2;
+        }
+        why = nanopos_mrac_check_params(&p);
+        printf("%s\n", why ? why : "(accepted)");
+    }
+    return 0;
+}
+"""
+
+
+def test_exported_mrac_refuses_what_the_node_refuses(tmp_path: Path) -> None:
+    """The live MRAC fields against bad values: C refuses exactly what the mrac_controller node refuses
+    (its descriptor ranges, then MracSettings.mrac_params()), naming the same field."""
+    import dataclasses
+    import math
+
+    from nanopos_ident.laws.mrac_settings import MracSettings
+    from nanopos_ident.nodes.mrac_controller_node import BINDING
+    from nanopos_plant.nodes.common import check_value, specs_from_dataclass
+
+    values = default_values("mrac")
+    law, info = build_law("mrac", values)
+    settings = MracSettings(**values)
+    specs = {s.name: s for s in specs_from_dataclass(MracSettings, BINDING.docs, settings)}
+    where = tmp_path / "mrac"
+    compile_export(export_c(law, info), where)
+    (where / "check.c").write_text(MRAC_CHECK_DRIVER, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "check", "check.c", "nanopos_mrac.c", "-lm"], cwd=where, check=True,
+                   capture_output=True)
+    fields = ["adaptive_gain_thesis", "forgetting_factor", "alpha0", "bounds_lower", "bounds_upper",
+              "controller_update_samples", "command_limit_v", "max_estimate_rate"]
+    trials = []
+    for f, field in enumerate(fields):
+        indices = range(3) if isinstance(values[field], tuple) else [0]
+        exported = values[field]
+        for i in indices:
+            base = exported[i] if isinstance(exported, tuple) else exported
+            bad = [-1.0, 0.0, math.inf, math.nan, 1e7, 1e10, 2.0 * float(base), 0.5 * float(base)]
+            if field == "controller_update_samples":
+                bad = [-1.0, 0.0, 1e8, 25.0]
+            trials += [(f, field, i, v) for v in bad]
+    text = "\n".join(f"{f} {i} {v!r}" for f, _, i, v in trials) + "\n"
+    out = subprocess.run([str(where / "check")], input=text, capture_output=True, text=True, check=True,
+                         timeout=30).stdout.splitlines()
+    assert len(out) == len(trials)
+    refused = 0
+    for (_, field, i, value), c_reason in zip(trials, out, strict=True):
+        given = values[field]
+        new = tuple(value if j == i else v for j, v in enumerate(given)) if isinstance(given, tuple) else \
+            (int(value) if field == "controller_update_samples" else value)
+        try:
+            check_value(specs[field], list(new) if isinstance(new, tuple) else new)
+            dataclasses.replace(settings, **{field: new}).mrac_params()
+            node = None
+        except ValueError as error:
+            node = str(error)
+        if node is None:
+            assert c_reason == "(accepted)", f"{field}[{i}] = {value}: C refused ({c_reason}), the node accepts"
+        else:
+            refused += 1
+            assert c_reason != "(accepted)", f"{field}[{i}] = {value}: the node refuses ({node}), C accepts"
+            assert c_reason.split()[0].split("[")[0] == node.split()[0].split("[")[0], (field, value, node, c_reason)
+    assert refused >= len(trials) // 3
+
+
+@pytest.mark.parametrize("changes", [{"adaptive": False}, {"command_limit_v": 8.0}],
+                         ids=["fixed_parameters", "recovery"])
+def test_exported_mrac_fixed_mode_and_recovery_match_the_python_kernel(changes: dict, tmp_path: Path) -> None:
+    """The fixed-parameter MRC at θ_p(0) (adaptive false), and a command limit the loop crosses (8 V against
+    the triangle's ~20 V: the command is held, law and adaptive law restart from θ_p(0), as `_recover`)."""
+    law, info = build_law("mrac", {**default_values("mrac"), **changes})
+    inputs, u_python = _mrac_run(law, info, 3)
+    status = law.status
+    if "command_limit_v" in changes:
+        # seen: ~2300 held samples, the estimate projected to its bounds (153 samples) and 6 refused maps
+        assert status.level == "error" and "diverged" in status.reason
+        assert np.sum(np.diff(u_python) == 0.0) > 100 and np.max(np.abs(u_python)) <= changes["command_limit_v"]
+        assert status.projected_samples > 0 and status.rejected_updates > 0
+    else:
+        assert status.updates == 0 and np.all(law.controller_theta_p == np.asarray(law.params.theta0))
+    _, u_c, theta_c = _run_mrac_driver(law, info, "double", tmp_path / "run", inputs)
+    assert _relative(u_c, u_python) <= MRAC_DOUBLE_REL
+    assert (int(theta_c[3]), int(theta_c[4])) == (status.updates, status.rejected_updates)
+
+
+def test_mrac_ranges_are_the_mrac_controller_nodes() -> None:
+    from nanopos_control.export.mrac_c import RANGES
+    from nanopos_ident.nodes.mrac_controller_node import BINDING
+
+    for field, unit, minimum, maximum in RANGES:
+        assert BINDING.docs[field][1:4] == (unit, minimum, maximum), field
+
+
+RC_PERIOD_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    static nanopos_rc_state s;
+    double r, y, period, advance;
+    long k = 0;
+    const char *why;
+    nanopos_rc_init(&s);
+    while (scanf("%lf %lf", &r, &y) == 2) {
+        if (k == SWITCH) {
+            why = nanopos_rc_set_period(&s, BAD_PERIOD, ADVANCE);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = nanopos_rc_set_period(&s, GOOD_PERIOD, ADVANCE);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)nanopos_rc_step(&s, (nanopos_rc_real)r, (nanopos_rc_real)y));
+        ++k;
+    }
+    (void)period;
+    (void)advance;
+    return 0;
+}
+"""
+
+RC_CHECK_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    double period, advance;
+    const char *why;
+    while (scanf("%lf %lf", &period, &advance) == 2) {
+        why = nanopos_rc_check_period((nanopos_rc_real)period, (nanopos_rc_real)advance);
+        printf("%s\n", why ? why : "(accepted)");
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("delay_filter", ["lagrange", "thiran"])
+def test_exported_rc_set_period_matches_the_python_change(delay_filter: str, tmp_path: Path) -> None:
+    """RC's live period (the rc_controller node's reference_period_s, `set_period`): a change half-way
+    through a learning run recomputes the delay taps in C as fractional_delay.py does; the C u follows the
+    Python kernel's with the same set_period at the same sample; a period the buffer cannot hold is refused."""
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+    from nanopos_plant.models.trajectories import ModifiedTriangle
+
+    period = 0.005
+    values = {**default_values("rc"), "reference_period_s": period, "max_period_s": 0.01,
+              "delay_filter": delay_filter}
+    law, info = build_law("rc", values)
+    fs = info.sample_rate_hz
+    n = int(6 * period * fs)
+    inputs, _ = closed_loop_run(law, info, n, ModifiedTriangle(1 * UM, 1 / period, fs))
+    switch, new_period, advance = n // 2, 0.00523, float(values["delay_advance_s"])
+    replay, _ = build_law("rc", values)
+    u_py = []
+    for k, (r, y) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match="does not fit the delay buffer"):
+                replay.set_period(0.02, advance)
+            old_taps = replay.discrete_form()[0].taps
+            replay.set_period(new_period, advance)
+            assert not np.array_equal(old_taps, replay.discrete_form()[0].taps)
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(y))))
+    where = tmp_path / delay_filter
+    compile_export(export_c(law, info), where)
+    driver = (RC_PERIOD_DRIVER.replace("SWITCH", str(switch)).replace("BAD_PERIOD", "0.02")
+              .replace("GOOD_PERIOD", repr(new_period)).replace("ADVANCE", repr(advance)))
+    (where / "driver.c").write_text(driver, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(f"{float(r)!r} {float(y)!r}" for r, y in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    assert out[switch].startswith("refused: period_s exceeds max_period_s 0.01 s")
+    u_c = np.array([float(v) for v in out if not v.startswith("refused: ")])
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{delay_filter}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], np.array(u_py)[switch + 1:]) > 1e-4  # the change shows
+
+
+def test_exported_rc_check_period_refuses_what_the_node_refuses(tmp_path: Path) -> None:
+    """reference_period_s / delay_advance_s against the rc_controller node: its descriptor ranges, the new
+    RepetitiveParams' validated(), then set_period (the delay line's limits)."""
+    import copy
+    import dataclasses
+    import math
+
+    from nanopos_control.nodes.rc_controller_node import RC_DOCS
+    from nanopos_plant.nodes.common import ParameterSpec, check_value
+
+    values = {**default_values("rc"), "reference_period_s": 0.005, "max_period_s": 0.01}
+    law, info = build_law("rc", values)
+    where = tmp_path / "rc"
+    compile_export(export_c(law, info), where)
+    (where / "check.c").write_text(RC_CHECK_DRIVER, encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "check", "check.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    adv = float(values["delay_advance_s"])
+    trials = [(p, adv) for p in (-1.0, 0.0, math.inf, math.nan, 2e3, 0.011, 0.0099, 0.004, 1e-5, adv, 2 * adv)]
+    trials += [(0.005, a) for a in (-1.0, math.inf, 0.005, 0.0049999, 0.0, 1e4)]
+    out = subprocess.run([str(where / "check")], input="\n".join(f"{p!r} {a!r}" for p, a in trials) + "\n",
+                         capture_output=True, text=True, check=True, timeout=30).stdout.splitlines()
+    specs = {name: ParameterSpec(name, 0.0, doc[0], doc[1], doc[2], doc[3]) for name, doc in RC_DOCS.items()}
+    refused = 0
+    for (period, advance), c_reason in zip(trials, out, strict=True):
+        try:
+            check_value(specs["reference_period_s"], period)
+            check_value(specs["delay_advance_s"], advance)
+            dataclasses.replace(law.params, period_s=period, delay_advance_s=advance).validated()
+            copy.deepcopy(law).set_period(period, advance)
+            node = None
+        except ValueError as error:
+            node = str(error)
+        if node is None:
+            assert c_reason == "(accepted)", f"{period}, {advance}: C refused ({c_reason}), the node accepts"
+        else:
+            refused += 1
+            assert c_reason != "(accepted)", f"{period}, {advance}: the node refuses ({node}), C accepts"
+            assert c_reason.split()[0] == node.split()[0], (period, advance, node, c_reason)
+    assert refused >= 10
+
+
+@pytest.mark.parametrize(("scheme", "bad_edits", "reason"), [
+    ("pi", ("bad.filter_order = 3;", "bad.reference_filter = 0;"), "it sets the state order"),
+    ("mrc", ("bad.filter_cutoff_hz = 2500.0;", "bad.observer_cutoff_hz = 2000.0;"),
+     "it sets the pieces of the synthesis (E.6)"),
+])
+def test_exported_set_params_refuses_a_change_of_what_is_fixed(scheme: str, bad_edits: tuple[str, ...], reason: str,
+                                                             tmp_path: Path) -> None:
+    """PI's filter_order and reference_filter set the state order of the export, MRC's cut-offs the pieces
+    of its Sylvester system: a set changing them is refused (export again), which the node would accept;
+    the old law stays in force."""
+    law, info = build_law(scheme, default_values(scheme))
+    inputs, u_python = closed_loop_run(law, info, 400)
+    for bad in bad_edits:
+        field = bad.split(".")[1].split(" ")[0]
+        message, u_c = run_set_params_driver(export_c(law, info), tmp_path / field, f"nanopos_{scheme}", 2, 200, "",
+                                             bad, inputs)
+        assert message == f"{field} is fixed in this export ({reason}): export again to change it"
+        assert _relative(u_c, u_python) <= DOUBLE_REL  # `good` is the exported set: nothing changed
+
+
+RC_INNER_DRIVER = r"""
+#include <stdio.h>
+#include "nanopos_rc.h"
+
+int main(void)
+{
+    static nanopos_rc_state s;
+    nanopos_rc_inner_params good, bad;
+    double r, y;
+    long k = 0;
+    const char *why;
+    nanopos_rc_init(&s);
+    good = s.ip;
+    GOOD_EDITS
+    bad = good;
+    bad.integral_gain = -1.0;
+    while (scanf("%lf %lf", &r, &y) == 2) {
+        if (k == SWITCH) {
+            why = nanopos_rc_set_inner(&s, &bad);
+            printf("refused: %s\n", why ? why : "(accepted)");
+            why = nanopos_rc_set_inner(&s, &good);
+            if (why) {
+                fprintf(stderr, "%s\n", why);
+                return 1;
+            }
+        }
+        printf("%.17g\n", (double)nanopos_rc_step(&s, (nanopos_rc_real)r, (nanopos_rc_real)y));
+        ++k;
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("inner", ["pi", "di"])
+def test_exported_rc_set_inner_matches_the_python_change(inner: str, tmp_path: Path) -> None:
+    """RC's inner law live (the rc_controller node's inner gains): a change half-way through a learning run
+    is the kernel's inner.set_params then refresh_inner (the W_a copy rebuilt and restarted); the C u follows
+    the Python one; a negative k_i is refused by both."""
+    import dataclasses
+
+    from nanopos_plant.models.samples import ReferenceSample, StageSample
+    from nanopos_plant.models.trajectories import ModifiedTriangle
+
+    period = 0.005
+    values = {**default_values("rc"), "inner": inner, "reference_period_s": period, "max_period_s": 0.01}
+    if inner == "di":  # DI's fields only, with Table 4.2's k_i scaled down (DI has no proportional term)
+        values = {k: v for k, v in values.items() if k not in ("proportional_gain", "filter_order",
+                                                                 "reference_filter")}
+        values["integral_gain"] = 6e9
+    law, info = build_law("rc", values)
+    fs = info.sample_rate_hz
+    n = int(6 * period * fs)
+    inputs, _ = closed_loop_run(law, info, n, ModifiedTriangle(1 * UM, 1 / period, fs))
+    switch = n // 2
+    change = {"integral_gain": 0.7 * law.inner.params.integral_gain, "filter_cutoff_hz": 800.0}
+    if inner == "pi":
+        change["proportional_gain"] = 1.3 * law.inner.params.proportional_gain
+    replay, _ = build_law("rc", values)
+    u_py = []
+    for k, (r, y) in enumerate(inputs):
+        if k == switch:
+            with pytest.raises(ValueError, match="integral_gain must be"):
+                replay.inner.set_params(dataclasses.replace(replay.inner.params, integral_gain=-1.0))
+            replay.inner.set_params(dataclasses.replace(replay.inner.params, **change))
+            replay.refresh_inner()  # RepetitiveLoop.set_params
+        u_py.append(replay.step(ReferenceSample(float(r)), StageSample(float(y))))
+    where = tmp_path / inner
+    compile_export(export_c(law, info), where)
+    good = " ".join(f"good.{k} = {v!r};" for k, v in change.items())
+    (where / "driver.c").write_text(RC_INNER_DRIVER.replace("SWITCH", str(switch)).replace("GOOD_EDITS", good),
+                                    encoding="ascii")
+    subprocess.run([_cc(), *CFLAGS, "-o", "driver", "driver.c", "nanopos_rc.c"], cwd=where, check=True,
+                   capture_output=True)
+    text = "\n".join(f"{float(r)!r} {float(y)!r}" for r, y in inputs) + "\n"
+    out = subprocess.run([str(where / "driver")], input=text, capture_output=True, text=True, check=True,
+                         timeout=60).stdout.splitlines()
+    assert out[switch] == "refused: integral_gain is below its minimum 0 V/(m s)"
+    u_c = np.array([float(v) for v in out if not v.startswith("refused: ")])
+    assert _relative(u_c, np.array(u_py)) <= DOUBLE_REL
+    unchanged = run_program(compile_export(export_c(law, info), tmp_path / f"{inner}_0"), inputs)
+    assert _relative(unchanged[switch + 1:], np.array(u_py)[switch + 1:]) > 1e-4  # the change shows
+
+
+def test_rc_inner_ranges_are_the_rc_controller_nodes() -> None:
+    from nanopos_control.export.lti_live import live_spec
+    from nanopos_control.nodes.rc_controller_node import DI_DOCS, PI_DOCS
+
+    for inner, docs in (("pi", PI_DOCS), ("di", DI_DOCS)):
+        law, _ = build_law(inner, default_values(inner))
+        spec = live_spec(inner, law)
+        assert spec is not None
+        for f in spec.fields:
+            assert docs[f.name][1:4] == (f.unit, f.minimum, f.maximum), (inner, f.name)

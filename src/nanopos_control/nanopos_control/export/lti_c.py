@@ -13,8 +13,10 @@ right without fused multiply-adds; `-std=c99` turns off GCC's contraction into F
 In float precision the entries are rounded to float and every operation is in float: a different,
 nearby law (the poles move by ~1e-7 relative); the tests state the bound observed per scheme.
 
-The module uses no dynamic memory and no library at all (an LTI step needs no math.h); parameters are
-baked in at export time: changing one means exporting again (there is no `set_params` for an LTI law).
+The module uses no dynamic memory and no library at all (an LTI step needs no math.h). This is the
+baked form (matrix entries as literals, no `set_params`), written for an LTI law that has no live form;
+every LTI scheme of `EXPORT_SCHEMES` has one (`lti_live.live_spec`: its parameters stay live), and
+`export_c` dispatches to it, to PI², RC, the hysteresis compensation and the MRAC.
 """
 from __future__ import annotations
 
@@ -50,7 +52,8 @@ def products(row: NDArray[np.float64], names: Sequence[str], precision: str) -> 
     return [f"{_literal(v, precision)} * {n}" for v, n in zip(row, names, strict=True) if v != 0.0]
 
 
-_ASCII = {"§": "sec. ", "—": "-", "–": "-", "²": "^2", "·": "*", "µ": "u", "λ": "lambda", "ω": "w", "ζ": "zeta"}
+_ASCII = {"§": "sec. ", "—": "-", "–": "-", "²": "^2", "·": "*", "µ": "u", "λ": "lambda", "ω": "w", "ζ": "zeta",
+          "Γ": "Gamma"}
 
 
 def ascii_text(text: str) -> str:
@@ -196,6 +199,11 @@ void {name}_reset({name}_state *s)
 def export_c(law: Any, info: ExportInfo, precision: str = "double", name: str | None = None) -> dict[str, str]:
     """{file name: text} of the C module of `law`; ValueError for a law this exporter cannot write yet."""
     if isinstance(law, LinearControlLaw):
+        from nanopos_control.export.lti_live import export_live_lti_c, live_spec
+
+        spec = live_spec(info.scheme, law)
+        if spec is not None:  # its parameters stay live: set_params rebuilds and discretises in C
+            return export_live_lti_c(law, info, spec, precision, name)
         return export_lti_c(law, info, precision, name)
     from nanopos_control.laws.pi_squared import PISquared
     from nanopos_control.laws.repetitive import RepetitiveControl
@@ -209,6 +217,16 @@ def export_c(law: Any, info: ExportInfo, precision: str = "double", name: str | 
         from nanopos_control.export.pi2_c import export_pi2_c
 
         return export_pi2_c(law, info, precision, name)
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+
+    if isinstance(law, HysteresisCompensation):
+        from nanopos_control.export.hyst_c import export_hysteresis_c
+
+        return export_hysteresis_c(law, info, precision, name)
+    if info.scheme == "mrac":
+        from nanopos_control.export.mrac_c import export_mrac_c
+
+        return export_mrac_c(law, info, precision, name)
     raise ValueError(f"{type(law).__name__} ({info.scheme}) is not an LTI law: its C export is not written yet")
 
 
@@ -220,6 +238,14 @@ def describe_state(law: Any) -> str:
 
     if isinstance(law, RepetitiveControl):
         return f"delay line of {law.delay_line_capacity} samples + filter states"
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation
+
+    if isinstance(law, HysteresisCompensation):
+        return "state eta_h, v_prev, u_c (fixed compensator parameters; estimators not exported)"
+    if hasattr(law, "estimator") and hasattr(law, "update_controller"):  # the MRAC of chapter 6
+        reg = law._regressor  # what the C mirrors (export/mrac_c.py)
+        return (f"filter bank of {law._ad.shape[0]} states, regressor filters of {reg._u_filter.a.shape[0]} + "
+                f"{reg._y_filter.a.shape[0]}, adaptive law of 17")
     return f"state order {len(law.sigma)} (sigma_1, sigma_2)"
 
 

@@ -4,8 +4,9 @@ The chapter-3 schemes come from the tuning registry (`nanopos_control.tuning.reg
 params class and the fields computed from the stage, e.g. IFF's λ (3.30), MRC's truncated model
 (3.49)), so `nanopos export` builds exactly the law `nanopos tune` tuned. The modified PI law of
 chapter 4 (§4.3.2), PI² (§3.6), the linear feed-forward (2.9) and the plug-in repetitive control
-around PI or DI (§4.3.1, the rc_controller node's parameter names), which the tuner does not cover,
-are added here.
+around PI or DI (§4.3.1, the rc_controller node's parameter names), the hysteresis compensation of
+chapter 2 (the hysteresis_compensator node's names; exported with its estimators off) and the MRAC of
+chapter 6 (the mrac_controller node's `MracSettings`), which the tuner does not cover, are added here.
 """
 from __future__ import annotations
 
@@ -51,6 +52,7 @@ class ExportInfo:
     params: dict[str, Any]
     stage_requirements: dict[str, Any] = field(default_factory=dict)
     command: str = ""  # the command line that made the export, for the header
+    notes: tuple[str, ...] = ()  # what of the parameter values the export does not use, and why
 
 
 def _registry_scheme(name: str) -> ExportScheme:
@@ -165,6 +167,49 @@ def _pi2_scheme() -> ExportScheme:
                         "table_3_1", "pi2_controller", (("filter_cutoff_hz", 2150.0), ("filter_order", 2)))
 
 
+def _hysteresis_scheme() -> ExportScheme:
+    from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation, HysteresisCompensationParams
+
+    def defaults(preset: StagePreset) -> dict[str, Any]:
+        # the hysteresis_compensator node's defaults: Table 2.1's 5 µm, 5 Hz row placed on the stage
+        # (nodes/hysteresis_compensator_node.py _defaults; that module imports rclpy), estimators off here
+        from nanopos_plant.models.hysteresis import table_2_1_params
+
+        start = table_2_1_params("5um_5hz").on_stage(float(preset.model.dc_gain()))
+        params = HysteresisCompensationParams.from_hysteresis(start, adapt_hysteresis=False, adapt_gain=False)
+        return dataclasses.asdict(params)
+
+    return ExportScheme("hysteresis", "Hysteresis compensation (Coleman-Hodgdon inverse), fixed parameters",
+                        "§2.3, (2.9), (2.11), (2.29)-(2.30), (2.37)", HysteresisCompensation,
+                        HysteresisCompensationParams, lambda preset: {}, defaults, "table_2_1",
+                        "hysteresis_compensator")
+
+
+def _mrac_scheme() -> ExportScheme:
+    from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl
+    from nanopos_ident.laws.mrac_settings import MracSettings
+
+    def defaults(preset: StagePreset) -> dict[str, Any]:
+        # the mrac_controller node's defaults (nodes/mrac_controller_node.py _defaults, which imports rclpy):
+        # θ_p(0) from the preset (its no-payload twin), the projection box default_bounds(θ_p(0))
+        from nanopos_ident.laws.mrac import default_bounds
+        from nanopos_ident.laws.mrac_settings import initial_theta
+
+        theta0 = initial_theta(preset)
+        box = default_bounds(theta0)
+        return dataclasses.asdict(MracSettings(theta0=theta0, bounds_lower=box.lower, bounds_upper=box.upper))
+
+    return ExportScheme("mrac", "Indirect model reference adaptive control", "ch. 6, (E.1)-(E.6), (D.5)-(D.6)",
+                        ModelReferenceAdaptiveControl, MracSettings, lambda preset: {}, defaults,
+                        "table_6_1_payload", "mrac_controller")
+
+
+# The online estimators of the hysteresis compensator are not exported: these fields only act on them
+_HYSTERESIS_ESTIMATOR_FIELDS = ("adapt_hysteresis", "adapt_gain", "filter_cutoff_hz", "highpass_cutoff_hz",
+                                "forgetting_rate", "initial_covariance", "covariance_limit", "gain_forgetting_rate",
+                                "gain_initial_covariance", "voltage_derivative", "parameter_smoothing_s")
+
+
 _LTI_REGISTRY = ("integral", "ppf", "irc", "iff", "psd", "di", "mrc")
 if EXPORT_SCHEMES[:len(_LTI_REGISTRY)] != _LTI_REGISTRY:  # the light list must not drift
     raise ImportError(f"nanopos_control.export.names.EXPORT_SCHEMES {EXPORT_SCHEMES} lacks {_LTI_REGISTRY}")
@@ -180,6 +225,10 @@ def export_scheme(name: str) -> ExportScheme:
         return _feedforward_scheme()
     if name == "rc":
         return _rc_scheme()
+    if name == "hysteresis":
+        return _hysteresis_scheme()
+    if name == "mrac":
+        return _mrac_scheme()
     if name in _LTI_REGISTRY:
         return _registry_scheme(name)
     raise ValueError(f"scheme {name!r} cannot be exported (yet); exportable: {', '.join(EXPORT_SCHEMES)}")
@@ -192,6 +241,15 @@ def _coerce(params_class: type, name: str, value: Any) -> Any:
     if kind == "bool":
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if kind.startswith("tuple"):  # a list parameter (MRAC's theta0, bounds, Γ)
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                        for v in value):
+            raise ValueError(f"{name} must be a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if kind == "str":  # a choice (measurement_channel, voltage_derivative): validated() checks it
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a name, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -241,11 +299,36 @@ def build_law(name: str, values: Mapping[str, Any], preset: StagePreset | str | 
                 if f.default is dataclasses.MISSING and f.name not in merged]
     if required:
         raise ValueError(f"{name} needs {', '.join(required)} (not in the parameter values)")
+    if name == "mrac":  # the node's MracSettings → MracParams (validated: the node's rules)
+        settings = scheme.params_class(**merged)
+        fs = float(stage.sample_rate_hz if sample_rate_hz is None else sample_rate_hz)
+        law = scheme.law_class(settings.mrac_params(), fs)
+        info = ExportInfo(name, scheme.title, scheme.thesis_section, stage.name, fs, dataclasses.asdict(settings),
+                          dict(law.stage_requirements()), command)
+        return law, info
     params = scheme.params_class(**merged).validated()
+    notes: tuple[str, ...] = ()
+    if name == "hysteresis":
+        params, notes = _fixed_hysteresis(params, given)
     fs = float(stage.sample_rate_hz if sample_rate_hz is None else sample_rate_hz)
     law = scheme.law_class(params, fs)
     requirements = dict(law.stage_requirements()) if hasattr(law, "stage_requirements") else {}
     requirements.update(extras)
     info = ExportInfo(name, scheme.title, scheme.thesis_section, stage.name, fs, dataclasses.asdict(params),
-                      requirements, command)
+                      requirements, command, notes)
     return law, info
+
+
+def _fixed_hysteresis(params: Any, given: Mapping[str, Any]) -> tuple[Any, tuple[str, ...]]:
+    """The hysteresis compensation with its estimators off (they are not exported), and the note naming
+    the values given that the export therefore does not use."""
+    notes = []
+    if params.adapt_hysteresis or params.adapt_gain:
+        on = [k for k in ("adapt_hysteresis", "adapt_gain") if getattr(params, k)]
+        notes.append(f"{' and '.join(on)} true: the online estimators (RLS, sec. 2.5) are not exported; the "
+                     "initial estimates are the compensator's fixed parameters")
+    ignored = sorted(k for k in given if k in _HYSTERESIS_ESTIMATOR_FIELDS and k not in ("adapt_hysteresis",
+                                                                                          "adapt_gain"))
+    if ignored:
+        notes.append(f"not used (they act on the estimators only): {', '.join(ignored)}")
+    return dataclasses.replace(params, adapt_hysteresis=False, adapt_gain=False).validated(), tuple(notes)
