@@ -32,7 +32,15 @@ def test_the_old_lists_are_the_registry():
     # the names and order the command line offered before the registry (behaviour unchanged)
     assert TUNABLE_SCHEMES == scheme_names() == tuple(SCHEMES) == ("integral", "ppf", "irc", "iff", "psd", "di",
                                                                    "mrc")
-    assert EXPORT_SCHEMES == ("integral", "ppf", "irc", "iff", "psd", "di", "mrc", "pi", "pi2", "feedforward", "rc")
+    assert EXPORT_SCHEMES == ("integral", "ppf", "irc", "iff", "psd", "di", "mrc", "pi", "pi2", "feedforward", "rc",
+                              "hysteresis", "mrac")
+    from nanopos_control.export.schemes import export_scheme
+
+    for name in EXPORT_SCHEMES:  # the registry's `exports_c` and the exporter agree both ways
+        assert export_scheme(name).name == name
+    for name in set(schemes.built_in_names()) - set(EXPORT_SCHEMES):
+        with pytest.raises(ValueError, match="cannot be exported"):
+            export_scheme(name)
     assert set(SCHEME_OF_ROW) == set(THESIS_TABLE_3_8)  # every Table 3.8 row has its scheme
     for name in scheme_names():
         scheme, entry = get_scheme(name), schemes.get(name)
