@@ -1,9 +1,14 @@
 """`nanopos node list` and `nanopos topic list|echo|hz|info`, with ros2cli's conventions: hidden
 nodes (a name starting with `_`, e.g. ros2cli's daemon `_ros2cli_daemon_...`) only with `-a`,
-`topic info [-v]` as `ros2 topic info [-v]`."""
+`topic info [-v]` as `ros2 topic info [-v]`.
+
+Each command asks the nanopos daemon (cli/daemon.py), which keeps the discovered graph, and goes the
+direct way (a participant of its own that waits for discovery) with `--no-daemon`, with
+NANOPOS_NO_DAEMON=1, or when the daemon cannot start (a one-line note says so)."""
 from __future__ import annotations
 
 import argparse
+import base64
 import json
 import re
 import sys
@@ -12,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from nanopos_tools.cli import daemon
 from nanopos_tools.cli.ros import (
     CliError,
     TruncatedList,
@@ -32,6 +38,7 @@ if TYPE_CHECKING:
 # evenly over the period). A list taken sooner than one period plus a margin can miss a node, so that
 # is the default; `--discovery` lowers it for a graph known to be small and quiet.
 DISCOVERY_S = 3.5
+NO_DAEMON_HELP = "do not ask the nanopos daemon: discover directly (slower: the --discovery wait)"
 
 
 def add_parsers(subparsers: Any) -> None:
@@ -42,7 +49,9 @@ def add_parsers(subparsers: Any) -> None:
                    help="also hidden nodes (a name starting with _, as ros2cli's daemon), as ros2 node list -a")
     p.add_argument("--discovery", type=float, default=DISCOVERY_S,
                    help=f"seconds to wait for discovery, then on while the list grows (default {DISCOVERY_S:g}: "
-                        "one announcement period of Fast DDS participants, 3 s, and a margin)")
+                        "one announcement period of Fast DDS participants, 3 s, and a margin; a daemon "
+                        "younger than this waits the rest)")
+    p.add_argument("--no-daemon", action="store_true", help=NO_DAEMON_HELP)
     p.add_argument("--json", action="store_true")
     node.set_defaults(func=run_node)
 
@@ -52,6 +61,7 @@ def add_parsers(subparsers: Any) -> None:
     p.add_argument("--discovery", type=float, default=DISCOVERY_S,
                    help=f"seconds to wait for discovery (default {DISCOVERY_S:g}, as node list)")
     p.add_argument("-t", "--show-types", action="store_true")
+    p.add_argument("--no-daemon", action="store_true", help=NO_DAEMON_HELP)
     p.add_argument("--json", action="store_true")
     p = verbs.add_parser("echo", help="print messages of a topic")
     p.add_argument("topic")
@@ -61,12 +71,14 @@ def add_parsers(subparsers: Any) -> None:
                    help="array items shown per field (0: all); a cut array keeps its numbers and says "
                         "'# ... N items' on its own line. --json always gives whole arrays")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the topic and its first message")
+    p.add_argument("--no-daemon", action="store_true", help=NO_DAEMON_HELP)
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p = verbs.add_parser("info", help="type, publisher and subscription counts (-v: each endpoint and its QoS)")
     p.add_argument("topic")
     p.add_argument("-v", "--verbose", action="store_true",
                    help="each endpoint: node name, namespace, type, reliability, durability, history (depth)")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the topic (default 5)")
+    p.add_argument("--no-daemon", action="store_true", help=NO_DAEMON_HELP)
     p.add_argument("--json", action="store_true")
     p = verbs.add_parser("hz", help="message rate of a topic")
     p.add_argument("topic")
@@ -77,6 +89,10 @@ def add_parsers(subparsers: Any) -> None:
 
 
 def run_node(args: argparse.Namespace) -> int:
+    answered, names = daemon.ask(args, "node_names", args.discovery + 30.0, discovery=args.discovery)
+    if answered:
+        _print_nodes(args, names)
+        return 0
     with cli_node() as (node, executor):
         # Discovery has no end signal: wait the given time, then on while the list still grows.
         wait_for(node, executor, lambda: False, args.discovery)
@@ -87,10 +103,14 @@ def run_node(args: argparse.Namespace) -> int:
             if grown == names:
                 break
             names = grown
-        if not args.all:
-            names = [n for n in names if not is_hidden_node(n)]
-        print(json.dumps(names) if args.json else "\n".join(names))
+        _print_nodes(args, names)
     return 0
+
+
+def _print_nodes(args: argparse.Namespace, names: list[str]) -> None:
+    if not args.all:
+        names = [n for n in names if not is_hidden_node(n)]
+    print(json.dumps(names) if args.json else "\n".join(names))
 
 
 def is_hidden_node(name: str) -> bool:
@@ -110,16 +130,37 @@ def _require_topic(node: Any, executor: Any, topic: str, timeout: float) -> str:
     return _topic_types(node)[topic][0]
 
 
+def _print_topics(args: argparse.Namespace, topics: dict[str, list[str]]) -> None:
+    if args.json:
+        print(json.dumps([{"name": n, "types": t} for n, t in sorted(topics.items())]))
+    else:
+        for name, types in sorted(topics.items()):
+            print(f"{name} [{', '.join(types)}]" if args.show_types else name)
+
+
 def run_topic(args: argparse.Namespace) -> int:
+    if args.verb == "list":
+        answered, topics = daemon.ask(args, "topic_names_and_types", args.discovery + 30.0,
+                                      discovery=args.discovery)
+        if answered:
+            _print_topics(args, {name: types for name, types in topics})
+            return 0
+    elif args.verb == "info":
+        topic = args.topic if args.topic.startswith("/") else "/" + args.topic
+        answered, found = daemon.ask(args, "topic_info", args.timeout, topic=topic)
+        if answered:
+            return _print_topic_info(args, topic, found["types"], found["publishers"], found["subscriptions"])
+    elif args.verb == "echo":
+        client = daemon.client_or_none(args)
+        if client is not None:
+            try:
+                return _echo_from_daemon(args, client)
+            except daemon.DaemonUnavailable as reason:
+                print(f"note: nanopos daemon did not answer ({reason}); subscribing directly", file=sys.stderr)
     with cli_node() as (node, executor):
         if args.verb == "list":
             wait_for(node, executor, lambda: False, args.discovery)
-            topics = _topic_types(node)
-            if args.json:
-                print(json.dumps([{"name": n, "types": t} for n, t in sorted(topics.items())]))
-            else:
-                for name, types in sorted(topics.items()):
-                    print(f"{name} [{', '.join(types)}]" if args.show_types else name)
+            _print_topics(args, _topic_types(node))
             return 0
         if args.verb == "info":
             return _topic_info(node, executor, args)
@@ -137,12 +178,7 @@ def run_topic(args: argparse.Namespace) -> int:
                 if frame is not None:
                     frames.append(frame)
             if args.verb == "echo":
-                data = message_to_data(message, None if args.max_array == 0 or args.json else args.max_array)
-                if args.json:
-                    print(json.dumps(data), flush=True)
-                else:
-                    sys.stdout.write(echo_text(data) + "---\n")
-                    sys.stdout.flush()
+                _print_message(args, message)
 
         node.create_subscription(cls, topic, on_message, matching_qos(node, topic))
         start = time.monotonic()
@@ -165,6 +201,38 @@ def run_topic(args: argparse.Namespace) -> int:
             pass
         if args.verb == "hz" and args.json:
             print(json.dumps(_rate(received, frames)))
+    return 0
+
+
+def _print_message(args: argparse.Namespace, message: Any) -> None:
+    data = message_to_data(message, None if args.max_array == 0 or args.json else args.max_array)
+    if args.json:
+        print(json.dumps(data), flush=True)
+    else:
+        sys.stdout.write(echo_text(data) + "---\n")
+        sys.stdout.flush()
+
+
+def _echo_from_daemon(args: argparse.Namespace, client: daemon.DaemonClient) -> int:
+    """topic echo through the daemon: it subscribes (it knows the publishers already) and streams the
+    serialized messages; they are printed here exactly as on the direct path."""
+    from rclpy.serialization import deserialize_message
+
+    topic = args.topic if args.topic.startswith("/") else "/" + args.topic
+    wanted = 1 if args.once else args.count
+    cls = None
+    count = 0
+    try:
+        for item in client.stream("echo", args.timeout, topic=topic):
+            if "type" in item:
+                cls = message_class(item["type"])
+                continue
+            _print_message(args, deserialize_message(base64.b64decode(item["message"]), cls))
+            count += 1
+            if wanted and count >= wanted:
+                break
+    except KeyboardInterrupt:
+        pass
     return 0
 
 
@@ -203,7 +271,8 @@ def _qos_summary(profile: Any) -> dict[str, Any]:
     return summary
 
 
-def _endpoint(info: Any) -> dict[str, Any]:
+def endpoint_data(info: Any) -> dict[str, Any]:
+    """One endpoint of a topic as plain data (node, namespace, type, kind, the QoS that decides matching)."""
     return {"node_name": info.node_name, "node_namespace": info.node_namespace,
             "topic_type": info.topic_type, "endpoint_type": _policy(info.endpoint_type),
             "qos": _qos_summary(info.qos_profile)}
@@ -223,11 +292,15 @@ def _topic_info(node: Any, executor: Any, args: argparse.Namespace) -> int:
             break
         counts = (len(publishers), len(subscriptions))
         wait_for(node, executor, lambda: False, 0.5)
-    types = _topic_types(node)[topic]
+    return _print_topic_info(args, topic, _topic_types(node)[topic], [endpoint_data(i) for i in publishers],
+                             [endpoint_data(i) for i in subscriptions])
+
+
+def _print_topic_info(args: argparse.Namespace, topic: str, types: list[str], publishers: list[dict[str, Any]],
+                      subscriptions: list[dict[str, Any]]) -> int:
     record: dict[str, Any] = {"topic": topic, "type": types[0] if len(types) == 1 else types,
                               "publisher_count": len(publishers), "subscription_count": len(subscriptions),
-                              "publishers": [_endpoint(i) for i in publishers],
-                              "subscriptions": [_endpoint(i) for i in subscriptions]}
+                              "publishers": publishers, "subscriptions": subscriptions}
     if args.json:
         print(json.dumps(record))
         return 0

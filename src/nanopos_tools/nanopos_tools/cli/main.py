@@ -17,7 +17,7 @@ from typing import NoReturn
 from nanopos_tools.cli.ros import CliError
 
 # Sub-command modules, each with add_parser(subparsers) or add_parsers(subparsers).
-_MODULES = ["run", "graph", "param"]
+_MODULES = ["run", "graph", "param", "daemon"]
 _OPTIONAL_MODULES = ["bag", "analyze", "experiment", "launch", "reproduce", "tune", "loop", "ident", "image",
                      "sweep", "export"]
 DEBUG_VARIABLE = "NANOPOS_DEBUG"  # NANOPOS_DEBUG=1: an unexpected error shows its Python traceback

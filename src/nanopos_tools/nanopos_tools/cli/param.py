@@ -23,6 +23,9 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import yaml
@@ -32,6 +35,7 @@ if TYPE_CHECKING:  # rclpy's parameter modules cost ~0.3 s to import: only where
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
+from nanopos_tools.cli import daemon
 from nanopos_tools.cli.ros import CliError, cli_node, require_node
 
 _TYPE_NAMES = {  # as ros2param names them (ros2param.api.get_parameter_type_string)
@@ -51,6 +55,8 @@ def add_parser(subparsers: Any) -> None:
     common.add_argument("--timeout", type=float, default=15.0,
                         help="seconds to wait for the node and its answers (default 15; discovery is slow under load)")
     common.add_argument("--json", action="store_true", help="machine-readable output on stdout")
+    common.add_argument("--no-daemon", action="store_true",
+                        help="do not ask the nanopos daemon: discover the node directly (slower, ~1-4 s)")
     p = verbs.add_parser("list", parents=[common], help="parameter names of a node")
     p.add_argument("node")
     p = verbs.add_parser("get", parents=[common], help="value of one parameter")
@@ -79,6 +85,92 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("node")
     p.add_argument("file")
     parser.set_defaults(func=run)
+
+
+class _Direct:
+    """The parameter services called from this command's own participant (waits for discovery)."""
+
+    def __init__(self, node: Any, executor: Any, target: str, timeout: float) -> None:
+        from rclpy.parameter_client import AsyncParameterClient
+
+        self.node, self.executor, self.timeout = node, executor, timeout
+        self.target = require_node(node, executor, target, timeout)
+        self.client = AsyncParameterClient(node, self.target)
+        if not self.client.wait_for_services(timeout_sec=timeout):
+            raise CliError(f"node {self.target} does not serve the parameter services")
+
+    def _call(self, future: Any, what: str) -> Any:
+        return _wait(self.node, self.executor, future, what, self.timeout)
+
+    def list(self) -> list[str]:
+        return _list(self.node, self.executor, self.client, self.timeout)
+
+    def get(self, names: list[str]) -> list[Any]:
+        values = _values(self.node, self.executor, self.client, names, self.timeout)
+        return [values[n] for n in names]
+
+    def types(self, names: list[str]) -> list[int]:
+        return list(self._call(self.client.get_parameter_types(names), "get_parameter_types").types)
+
+    def describe(self, names: list[str]) -> list[Any]:
+        return list(self._call(self.client.describe_parameters(names), "describe_parameters").descriptors)
+
+    def set(self, parameters: list[Parameter], atomically: bool) -> list[Any]:
+        if atomically:
+            return [self._call(self.client.set_parameters_atomically(parameters), "set_parameters_atomically").result]
+        return list(self._call(self.client.set_parameters(parameters), "set_parameters").results)
+
+
+class _ViaDaemon:
+    """The same calls made by the nanopos daemon, which already knows the graph."""
+
+    def __init__(self, client: daemon.DaemonClient, target: str, timeout: float) -> None:
+        self.client, self.target, self.timeout = client, target, timeout
+
+    def _call(self, call: str, **request: Any) -> Any:
+        return self.client.call("param", self.timeout, node=self.target, call=call, **request)
+
+    def list(self) -> list[str]:
+        return list(self._call("list"))
+
+    def get(self, names: list[str]) -> list[Any]:
+        return list(self._call("get", names=names))
+
+    def types(self, names: list[str]) -> list[int]:
+        return list(self._call("types", names=names))
+
+    def describe(self, names: list[str]) -> list[Any]:
+        def ranges(items: list[dict[str, Any]]) -> list[SimpleNamespace]:
+            return [SimpleNamespace(**r) for r in items]
+
+        return [SimpleNamespace(**{**d, "floating_point_range": ranges(d["floating_point_range"]),
+                                   "integer_range": ranges(d["integer_range"])})
+                for d in self._call("describe", names=names)]
+
+    def set(self, parameters: list[Parameter], atomically: bool) -> list[Any]:
+        sent = [{"name": p.name, "type": int(p.type_.value), "value": p.value} for p in parameters]
+        answers = self._call("set_atomically" if atomically else "set", parameters=sent)
+        return [SimpleNamespace(**a) for a in answers]
+
+
+@contextmanager
+def _services(args: argparse.Namespace) -> Iterator[Any]:
+    """The parameter services of args.node: through the daemon when it answers, else directly."""
+    from nanopos_tools.cli.ros import normalize_node_name
+
+    target = normalize_node_name(args.node)
+    client = daemon.client_or_none(args)
+    if client is not None:
+        backend = _ViaDaemon(client, target, args.timeout)
+        try:
+            backend.list()  # the node is there and serves its parameters (or a CliError saying why)
+        except daemon.DaemonUnavailable as reason:
+            print(f"note: nanopos daemon did not answer ({reason}); discovering directly", file=sys.stderr)
+        else:
+            yield backend
+            return
+    with cli_node() as (node, executor):
+        yield _Direct(node, executor, target, args.timeout)
 
 
 def _wait(node: Any, executor: Any, future: Any, what: str, timeout_s: float) -> Any:
@@ -204,14 +296,9 @@ def _a(noun: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rclpy.parameter_client import AsyncParameterClient
-
-    with cli_node() as (node, executor):
-        target = require_node(node, executor, args.node, args.timeout)
-        client = AsyncParameterClient(node, target)
-        if not client.wait_for_services(timeout_sec=args.timeout):
-            raise CliError(f"node {target} does not serve the parameter services")
-        names = _list(node, executor, client, args.timeout)
+    with _services(args) as services:
+        target = services.target
+        names = services.list()
 
         def known(name: str) -> str:
             if name not in names:
@@ -221,30 +308,22 @@ def run(args: argparse.Namespace) -> int:
         if args.verb == "list":
             _print(args, names, "\n".join(names))
         elif args.verb == "get":
-            value = _values(node, executor, client, [known(args.name)], args.timeout)[args.name]
+            value = services.get([known(args.name)])[0]
             _print(args, {args.name: value}, f"{value}")
         elif args.verb == "describe":
             wanted = [known(n) for n in args.names] if args.names else names
-            result = _wait(node, executor, client.describe_parameters(wanted), "describe_parameters",
-                           args.timeout)
-            records = [_describe_record(d) for d in result.descriptors]
+            records = [_describe_record(d) for d in services.describe(wanted)]
             _print(args, records, "\n".join(_describe_text(r) for r in records))
         elif args.verb == "set":
             pairs = [args.name, args.value, *args.more]
             if len(pairs) % 2:
                 raise CliError("set takes NAME VALUE pairs")
             wanted = [known(n) for n in pairs[0::2]]
-            types = _wait(node, executor, client.get_parameter_types(wanted), "get_parameter_types",
-                          args.timeout).types
+            types = services.types(wanted)
             parsed = [parse_for(n, v, t) for n, v, t in zip(wanted, pairs[1::2], types, strict=True)]
             parameters = [p for p, _ in parsed]
             notes = [n for _, n in parsed if n]
-            if len(parameters) == 1:
-                results = _wait(node, executor, client.set_parameters(parameters), "set_parameters",
-                                args.timeout).results
-            else:
-                results = [_wait(node, executor, client.set_parameters_atomically(parameters),
-                                 "set_parameters_atomically", args.timeout).result]
+            results = services.set(parameters, atomically=len(parameters) > 1)
             failed = [r for r in results if not r.successful]
             if failed:  # one line: the node's reason, then how nanopos read the value
                 reason = "; ".join(r.reason for r in failed)
@@ -254,7 +333,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"note: {note}", file=sys.stderr)
             _print(args, {"successful": True, "conversions": notes}, "Set parameter successful")
         elif args.verb == "dump":
-            values = _values(node, executor, client, names, args.timeout)
+            values = dict(zip(names, services.get(names), strict=True))
             document = {target: {"ros__parameters": values}}
             text = dump_text(target, values)
             if args.output:
@@ -266,12 +345,11 @@ def run(args: argparse.Namespace) -> int:
             else:
                 sys.stdout.write(text)
         elif args.verb == "load":
-            _load(node, executor, client, target, names, args)
+            _load(services, target, names, args)
     return 0
 
 
-def _load(node: Any, executor: Any, client: AsyncParameterClient, target: str, names: list[str],
-          args: argparse.Namespace) -> None:
+def _load(services: Any, target: str, names: list[str], args: argparse.Namespace) -> None:
     """Set the file's values for this node, skipping read-only ones (structural: they can only be
     given at start-up, with --params-file) and saying so."""
     from nanopos_plant.models import safe_files
@@ -289,14 +367,13 @@ def _load(node: Any, executor: Any, client: AsyncParameterClient, target: str, n
     wanted = [name for name in values if name in names]
     for name in sorted(set(values) - set(names)):
         print(f"warning: {target} has no parameter '{name}'; skipped", file=sys.stderr)
-    descriptors = _wait(node, executor, client.describe_parameters(wanted), "describe_parameters",
-                        args.timeout).descriptors
+    descriptors = services.describe(wanted)
     writable = [d for d in descriptors if not d.read_only]
     for d in descriptors:
         if d.read_only:
             print(f"warning: {d.name} is read-only (set it at start-up); skipped", file=sys.stderr)
     parameters = [typed_parameter(d.name, values[d.name], d.type) for d in writable]
-    results = _wait(node, executor, client.set_parameters(parameters), "set_parameters", args.timeout).results
+    results = services.set(parameters, atomically=False)
     failed = [f"{p.name}: {r.reason}" for p, r in zip(parameters, results, strict=True) if not r.successful]
     if failed:
         raise CliError(f"rejected: {'; '.join(failed)}")
