@@ -140,3 +140,6 @@ class RosTestSession:
         for process in reversed(self.processes):
             process.stop()
         self.processes.clear()
+        from nanopos_tools.cli.daemon import stop_daemon
+
+        stop_daemon(self.env)  # the nanopos daemon a command of this test started in its domain

@@ -57,6 +57,28 @@ START_TIMEOUT_S = 10.0  # a daemon's own start (import rclpy, create a participa
 # its endpoints and node name, arrive within ~0.1-0.3 s of each other here.
 GRAPH_QUIET_S = 0.4
 GRAPH_QUIET_MAX_S = 2.0  # ... but never waits longer than this for quiet on a graph that keeps changing
+# The daemon's participant announces itself every ANNOUNCE_S instead of Fast DDS' 3 s: a node that
+# starts learns of the daemon (and sends it its endpoints and node name) only at the daemon's next
+# announcement when their first exchange is missed — seen here: a node left out of the daemon's list
+# for ~3 s after it said it was ready. A Fast DDS XML profile of the daemon's own (unless the user
+# gives one) sets it; one small packet per announcement, from one process.
+ANNOUNCE_S = 0.25
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <participant profile_name="nanopos_daemon" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseDuration><sec>20</sec></leaseDuration>
+            <leaseAnnouncement><sec>0</sec><nanosec>{nanosec}</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
 _SETTINGS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY",
              "RMW_IMPLEMENTATION", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE",
              "ROS_SECURITY_ENABLE", "ROS_SECURITY_KEYSTORE", "ROS_SECURITY_ENCLAVE_OVERRIDE")
@@ -161,14 +183,21 @@ def stop_daemon(environ: Any = None, timeout_s: float = 10.0) -> bool:
         DaemonClient(path).call("stop", 5.0)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        try:
-            os.kill(int(status["pid"]), 0)
-        except ProcessLookupError:
+        if not _running(int(status["pid"])):
             return True
         time.sleep(0.05)
     with contextlib.suppress(ProcessLookupError):
         os.kill(int(status["pid"]), signal.SIGKILL)
     return True
+
+
+def _running(pid: int) -> bool:
+    """The process runs (a zombie, ended but not yet reaped by its parent, does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] != "Z"
 
 
 def _alive(path: Path) -> dict[str, Any] | None:
@@ -280,6 +309,11 @@ class Daemon:
 
         keep_discovery_local()
         self.path, self.idle_s = path, idle_s
+        self.profile = None
+        if not (os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE") or os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")):
+            self.profile = path.with_suffix(".xml")
+            self.profile.write_text(_PROFILE.format(nanosec=int(ANNOUNCE_S * 1e9)))
+            os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(self.profile)
         self.context = Context()
         rclpy.init(context=self.context, args=["--ros-args", "-p", "use_sim_time:=false"])
         domain = os.environ.get("ROS_DOMAIN_ID", "0") or "0"
@@ -517,6 +551,10 @@ def _handler(daemon: Daemon) -> type[socketserver.StreamRequestHandler]:
                 self._send({"ok": False, "error": "not a JSON request"})
                 return
             answers: queue.Queue[dict[str, Any]] = queue.Queue()
+            if request.get("op") == "stop":  # answered before the loop ends (the process exits right after)
+                self._send({"ok": True, "result": {"pid": os.getpid()}})
+                daemon.stopping = True
+                return
             if request.get("op") == "echo":
                 self._stream(daemon, request, answers)
                 return
@@ -595,6 +633,8 @@ def serve(path: Path, idle_s: float) -> int:
                 path.unlink()
         server.server_close()
         daemon.close()
+        for leftover in (path.with_suffix(".xml"), path.with_suffix(".lock"), path.with_suffix(".log")):
+            leftover.unlink(missing_ok=True)  # a clean exit leaves nothing; a crash keeps its log
     return 0
 
 
