@@ -2,13 +2,19 @@
 call, in one run (issue 21 item 4).
 
 One stage node runs in a private ROS domain (`nanopos run nanopos_plant stage`, Table 3.1 preset).
-Measured, each REPEATS times interleaved, the median kept (the machine is shared and noisy):
-  nanopos --help and every `nanopos COMMAND --help`  (target: < 0.5 s each)
-  nanopos node list | param list/get/set/describe /stage ... | topic list | topic echo --once
-                                                      (target: < 1.5 s and <= 2x the bare script)
+Measured, the median kept where repeated (the machine is shared and noisy):
+  nanopos --help and every `nanopos COMMAND --help`, REPEATS times  (target: < 0.5 s each)
+  nanopos node list | param list/get/set/describe /stage ... | topic list | topic echo --once, four ways:
+    warm    through a running nanopos daemon (the usual case), REPEATS times
+    bare    a bare rclpy script doing the same call, REPEATS times, interleaved with `warm`
+    cold    the first command of a session: no daemon yet, the command starts it (once)
+    direct  `--no-daemon`: the command's own participant waits for discovery (once)
+  target: warm < 1.5 s and <= 2x bare.
 The bare scripts are fresh `python -c` processes (interpreter start and `import rclpy` included, as
 they are in a command): init, one node, wait until the stage (or its service, or a message) is seen,
-one service call, print, shut down — the least any command line can do without a daemon.
+one service call, print, shut down — the least a command line can do without a daemon. It pays the
+discovery wait (a new participant learns of the stage at the stage's next announcement, up to 3 s),
+so it is itself no measure of "at once": both it and the 1.5 s bound are printed and judged.
 
 Run after `source env.sh` (or `make bench`); ~1-2 min.
 """
@@ -89,6 +95,7 @@ NANOPOS = {
     "param describe": ["param", "describe", "/stage", "filter_cutoff_hz"],
     "param set": ["param", "set", "/stage", "filter_cutoff_hz", "1110.0"],
 }
+WAYS = ("warm", "bare", "cold", "direct")
 
 
 def _environment() -> dict[str, str]:
@@ -98,6 +105,12 @@ def _environment() -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(random.randint(120, 200))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return env
+
+
+def _stop_daemon(nanopos: list[str], env: dict[str, str]) -> None:
+    done = subprocess.run(nanopos + ["daemon", "stop"], env=env, capture_output=True, text=True, timeout=60)
+    if done.returncode != 0:
+        raise SystemExit(f"nanopos daemon stop failed: {done.stderr.strip()}")
 
 
 def _timed(command: list[str], env: dict[str, str]) -> float:
@@ -128,39 +141,50 @@ def main() -> int:
     try:
         time.sleep(1.0)
         _timed([sys.executable, "-c", BARE["node list"]], env)  # the stage is up and discoverable
-        rows: list[tuple[str, float, float | None]] = []
-        helps = [[]] + [[name] for name in _subcommands(env)]
-        for argv in helps:
+        helps: list[tuple[str, float]] = []
+        for argv in [[]] + [[name] for name in _subcommands(env)]:
             times = [_timed(nanopos + argv + ["--help"], env) for _ in range(REPEATS)]
-            rows.append((" ".join(["nanopos", *argv, "--help"]), statistics.median(times), None))
-            print(f"measured {rows[-1][0]}: {rows[-1][1]:.2f} s", file=sys.stderr, flush=True)
+            helps.append((" ".join(["nanopos", *argv, "--help"]), statistics.median(times)))
+            print(f"measured {helps[-1][0]}: {helps[-1][1]:.2f} s", file=sys.stderr, flush=True)
+        rows: list[tuple[str, dict[str, float]]] = []
         for name in NANOPOS:
-            ours, bare = [], []
+            _stop_daemon(nanopos, env)
+            seconds = {"cold": _timed(nanopos + NANOPOS[name], env),  # starts the daemon, which waits 3.5 s
+                       "direct": _timed(nanopos + NANOPOS[name] + ["--no-daemon"], env)}
+            warm, bare = [], []
             for _ in range(REPEATS):  # interleaved: both see the same machine load
-                ours.append(_timed(nanopos + NANOPOS[name], env))
+                warm.append(_timed(nanopos + NANOPOS[name], env))
                 bare.append(_timed([sys.executable, "-c", BARE[name]], env))
-            rows.append(("nanopos " + " ".join(NANOPOS[name]), statistics.median(ours), statistics.median(bare)))
-            print(f"measured {rows[-1][0]}: {rows[-1][1]:.2f} s (bare {rows[-1][2]:.2f} s)",
+            seconds.update(warm=statistics.median(warm), bare=statistics.median(bare))
+            rows.append(("nanopos " + " ".join(NANOPOS[name]), seconds))
+            print(f"measured {rows[-1][0]}: " + ", ".join(f"{w} {seconds[w]:.2f} s" for w in WAYS),
                   file=sys.stderr, flush=True)
-        print(f"{'command':52s} {'median s':>9s} {'bare s':>7s} {'ratio':>6s}  verdict")
-        for label, seconds, bare_s in rows:
-            if bare_s is None:
-                ok = seconds < HELP_TARGET_S
-                print(f"{label:52s} {seconds:9.2f} {'':>7s} {'':>6s}  {'PASS' if ok else 'FAIL'} (< {HELP_TARGET_S} s)")
-            else:
-                ratio = seconds / bare_s
-                ok = seconds < GRAPH_TARGET_S and ratio <= RATIO_TARGET
-                print(f"{label:52s} {seconds:9.2f} {bare_s:7.2f} {ratio:6.2f}  {'PASS' if ok else 'FAIL'} "
-                      f"(< {GRAPH_TARGET_S} s and <= {RATIO_TARGET}x bare)")
+        print(f"{'command':52s} {'median s':>9s}  verdict")
+        for label, seconds_ in helps:
+            ok = seconds_ < HELP_TARGET_S
             failures += not ok
+            print(f"{label:52s} {seconds_:9.2f}  {'PASS' if ok else 'FAIL'} (< {HELP_TARGET_S} s)")
+        print()
+        print(f"{'command':52s} " + " ".join(f"{w + ' s':>8s}" for w in WAYS) + f" {'warm/bare':>9s}  verdict (warm)")
+        for label, seconds in rows:
+            ratio = seconds["warm"] / seconds["bare"]
+            fast, near = seconds["warm"] < GRAPH_TARGET_S, ratio <= RATIO_TARGET
+            failures += not (fast and near)
+            print(f"{label:52s} " + " ".join(f"{seconds[w]:8.2f}" for w in WAYS) + f" {ratio:9.2f}  "
+                  f"{'PASS' if fast and near else 'FAIL'} (< {GRAPH_TARGET_S} s: {'met' if fast else 'missed'}; "
+                  f"<= {RATIO_TARGET}x bare: {'met' if near else 'missed'})")
+        slow_bare = sum(seconds["bare"] >= GRAPH_TARGET_S for _, seconds in rows)
+        print(f"bare rclpy itself takes >= {GRAPH_TARGET_S} s in {slow_bare} of {len(rows)} calls (its discovery wait)")
+        total = len(helps) + len(rows)
         load = os.getloadavg()[0]
-        print(f"{len(rows) - failures}/{len(rows)} within target (load average {load:.1f} on {os.cpu_count()} CPUs)")
+        print(f"{total - failures}/{total} within target (load average {load:.1f} on {os.cpu_count()} CPUs)")
     finally:
         stage.terminate()
         try:
             stage.wait(10)
         except subprocess.TimeoutExpired:
             stage.kill()
+        _stop_daemon(nanopos, env)
     return 0
 
 

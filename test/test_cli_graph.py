@@ -12,24 +12,27 @@ pytestmark = pytest.mark.ros
 NODES = {"/stage", "/trajectory"}
 
 
-def test_node_list_never_prints_an_empty_or_partial_list_while_nodes_run(ros_session) -> None:
+@pytest.mark.parametrize("path", [(), ("--no-daemon",)], ids=["daemon", "direct"])
+def test_node_list_never_prints_an_empty_or_partial_list_while_nodes_run(ros_session, path) -> None:
     ros_session.start_node("nanopos_plant", "stage")
     ros_session.start_node("nanopos_plant", "trajectory")
 
     def listed() -> bool:
-        result = ros_session.nanopos("node", "list", "--json")
+        result = ros_session.nanopos("node", "list", "--json", *path)
         return result.returncode == 0 and NODES <= set(json.loads(result.stdout))
 
     assert ros_session.wait_until(listed, 60, 0.5), "the two nodes never showed up"
-    # Each command is a new participant that discovers the graph from nothing: every answer must be whole.
+    # direct: each command is a new participant that discovers the graph from nothing; daemon: one that
+    # keeps it (test_cli_daemon covers its first answers and nodes that come and go). Every answer whole.
     for _ in range(5):
-        result = ros_session.nanopos("node", "list", "--json", check=True)
+        result = ros_session.nanopos("node", "list", "--json", *path, check=True)
         assert NODES <= set(json.loads(result.stdout)), result.stdout
-    topics = json.loads(ros_session.nanopos("topic", "list", "--json", check=True).stdout)
+    topics = json.loads(ros_session.nanopos("topic", "list", "--json", *path, check=True).stdout)
     names = {entry["name"] for entry in topics}
     assert {"/x/reference", "/clock"} <= names or "/x/reference" in names, names
 
 
 def test_node_list_with_nothing_running_is_empty_after_the_discovery_time(ros_session) -> None:
-    result = ros_session.nanopos("node", "list", "--json", "--discovery", "0.5", check=True)
-    assert json.loads(result.stdout) == []
+    for path in ((), ("--no-daemon",)):  # the daemon's own node is hidden
+        result = ros_session.nanopos("node", "list", "--json", "--discovery", "0.5", *path, check=True)
+        assert json.loads(result.stdout) == [], path

@@ -8,7 +8,6 @@ NANOPOS_NO_DAEMON=1, or when the daemon cannot start (a one-line note says so)."
 from __future__ import annotations
 
 import argparse
-import base64
 import json
 import re
 import sys
@@ -22,6 +21,7 @@ from nanopos_tools.cli.ros import (
     CliError,
     TruncatedList,
     cli_node,
+    cut_arrays,
     message_class,
     message_to_data,
     node_names,
@@ -204,8 +204,10 @@ def run_topic(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_message(args: argparse.Namespace, message: Any) -> None:
-    data = message_to_data(message, None if args.max_array == 0 or args.json else args.max_array)
+def _print_message(args: argparse.Namespace, message: Any, data: Any = None) -> None:
+    """Print one message (or the whole message_to_data of one, from the daemon) as ros2 topic echo."""
+    limit = None if args.max_array == 0 or args.json else args.max_array
+    data = message_to_data(message, limit) if data is None else cut_arrays(data, limit)
     if args.json:
         print(json.dumps(data), flush=True)
     else:
@@ -214,20 +216,16 @@ def _print_message(args: argparse.Namespace, message: Any) -> None:
 
 
 def _echo_from_daemon(args: argparse.Namespace, client: daemon.DaemonClient) -> int:
-    """topic echo through the daemon: it subscribes (it knows the publishers already) and streams the
-    serialized messages; they are printed here exactly as on the direct path."""
-    from rclpy.serialization import deserialize_message
-
+    """topic echo through the daemon: it subscribes (it knows the publishers already) and streams each
+    message as plain data; printed here exactly as on the direct path."""
     topic = args.topic if args.topic.startswith("/") else "/" + args.topic
     wanted = 1 if args.once else args.count
-    cls = None
     count = 0
     try:
         for item in client.stream("echo", args.timeout, topic=topic):
             if "type" in item:
-                cls = message_class(item["type"])
                 continue
-            _print_message(args, deserialize_message(base64.b64decode(item["message"]), cls))
+            _print_message(args, None, item["message"])
             count += 1
             if wanted and count >= wanted:
                 break

@@ -123,3 +123,16 @@ def message_to_data(message: Any, max_array: int | None = None) -> Any:
             return TruncatedList(items[:max_array], len(items))
         return items
     return message
+
+
+def cut_arrays(data: Any, max_array: int | None) -> Any:
+    """message_to_data(message, max_array) of the data message_to_data(message, None) gave: every
+    list longer than `max_array` becomes a TruncatedList of its first items (numbers stay numbers)."""
+    if isinstance(data, dict):
+        return {key: cut_arrays(value, max_array) for key, value in data.items()}
+    if isinstance(data, list):
+        items = [cut_arrays(item, max_array) for item in data]
+        if max_array is not None and len(items) > max_array:
+            return TruncatedList(items[:max_array], len(items))
+        return items
+    return data
