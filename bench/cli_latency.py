@@ -135,6 +135,11 @@ def _subcommands(env: dict[str, str]) -> list[str]:
 def main() -> int:
     env = _environment()
     nanopos = [sys.executable, "-m", "nanopos_tools.cli.main"]
+    # Byte-compiled as after a command's first run (Python writes __pycache__ unless told not to;
+    # this machine's shells set PYTHONDONTWRITEBYTECODE=1, and compiling every module costs ~0.2 s a command).
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "src")], check=True,
+                   stdout=subprocess.DEVNULL)
+    print("bytecode: compiled once (as after a first run)", file=sys.stderr)
     stage = subprocess.Popen(nanopos + ["run", "nanopos_plant", "stage"], env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     failures = 0

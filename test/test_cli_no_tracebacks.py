@@ -38,6 +38,7 @@ CASES: dict[str, list[list[str]]] = {
     "export": [["export", "di", "--params", "bad.yaml", "-o", "out"], ["export", "di", "-o", "/proc/no/such"]],
     "image": [["image", "missing"], ["image", "scan", "/proc/no/such", "--quick"]],
     "sweep": [["sweep", "bad.yaml"], ["sweep", "missing", "--dry-run"], ["sweep", "text.txt"]],
+    "daemon": [["daemon", "restart"]],
 }
 
 
@@ -60,9 +61,15 @@ def test_every_command_has_a_bad_input_case():
 @pytest.mark.ros  # graph commands look for nodes over DDS (a private domain per call)
 @pytest.mark.parametrize("args", [args for cases in CASES.values() for args in cases], ids=" ".join)
 def test_bad_input_gives_one_line_and_no_traceback(args, tmp_path):
+    from nanopos_tools.cli.daemon import stop_daemon
+
     _files(tmp_path)
-    result = subprocess.run([*NANOPOS, *args], capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                            env=ros_environment(next_domain_id()), stdin=subprocess.DEVNULL)
+    env = ros_environment(next_domain_id())
+    try:
+        result = subprocess.run([*NANOPOS, *args], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                                env=env, stdin=subprocess.DEVNULL)
+    finally:
+        stop_daemon(env)  # the one a graph or param command started in that domain
     assert "Traceback" not in result.stderr, result.stderr
     assert result.returncode in (1, 2), (result.returncode, result.stderr)
     if result.returncode == 1:

@@ -40,6 +40,9 @@ def ros_environment(domain_id: int, **extra: str) -> dict[str, str]:
         "PYTHONUNBUFFERED": "1",
         "MPLBACKEND": "Agg",
         "RCUTILS_COLORIZED_OUTPUT": "0",
+        # a nanopos daemon a test's command starts and no one stops ends on its own a minute after its
+        # last request (RosTestSession.close stops its own at once)
+        "NANOPOS_DAEMON_IDLE_S": "60",
     })
     env.update(extra)
     return env

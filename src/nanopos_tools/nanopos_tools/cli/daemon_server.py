@@ -116,6 +116,8 @@ class Daemon:
         self.graph_changed = self.started
         self.parameter_clients: dict[str, Any] = {}
         self.stopping = False
+        # a request wakes the executor's wait at once (else it is picked up at the end of a 50 ms spin)
+        self.wake = self.node.create_guard_condition(lambda: None)
 
     # -- the graph, as the direct path reads it
     def _snapshot(self) -> tuple[Any, ...]:
@@ -271,6 +273,7 @@ class Daemon:
     def submit(self, request: dict[str, Any], reply: Callable[[dict[str, Any]], None],
                connection: _Connection | None) -> None:
         self.requests.put((request, reply, connection))
+        self.wake.trigger()
 
     def _begin(self, request: dict[str, Any], reply: Callable[[dict[str, Any]], None],
                connection: _Connection | None) -> None:

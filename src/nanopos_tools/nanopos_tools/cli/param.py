@@ -126,12 +126,15 @@ class _ViaDaemon:
 
     def __init__(self, client: daemon.DaemonClient, target: str, timeout: float) -> None:
         self.client, self.target, self.timeout = client, target, timeout
+        self.names: list[str] | None = None
 
     def _call(self, call: str, **request: Any) -> Any:
         return self.client.call("param", self.timeout, node=self.target, call=call, **request)
 
     def list(self) -> list[str]:
-        return list(self._call("list"))
+        if self.names is None:  # asked once per command (first to check the node is there)
+            self.names = list(self._call("list"))
+        return self.names
 
     def get(self, names: list[str]) -> list[Any]:
         return list(self._call("get", names=names))
