@@ -112,3 +112,21 @@ def test_a_daemon_that_cannot_start_is_said_in_one_line_and_the_command_answers_
     quiet = nanopos("param", "get", "/example_controller", "integral_gain", "--no-daemon")
     assert quiet.returncode == 0 and quiet.stdout == got.stdout and quiet.stderr == "", quiet.stderr
     assert not (blocked / "sockets").exists()
+
+
+def test_two_commands_at_once_start_one_daemon_and_an_idle_daemon_exits(ros_session) -> None:
+    ros_session.env["NANOPOS_DAEMON_IDLE_S"] = "3"
+    command = [sys.executable, "-m", "nanopos_tools.cli.main", "node", "list", "--json", "--discovery", "0.5"]
+    both = [subprocess.Popen(command, env=ros_session.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, stdin=subprocess.DEVNULL) for _ in range(2)]
+    outputs = [process.communicate(timeout=120) for process in both]
+    for process, (out, err) in zip(both, outputs, strict=True):
+        assert process.returncode == 0 and "note:" not in err, err
+        assert json.loads(out) == []
+    status = _status(ros_session)
+    assert status["running"] and status["idle_s"] == 3.0
+    daemons = [line for line in Path(status["socket"]).with_suffix(".log").read_text().splitlines()
+               if line.startswith("nanopos daemon ")]
+    assert len(daemons) == 1, daemons  # the second command found the first one's daemon (the lock)
+    assert ros_session.wait_until(lambda: not _status(ros_session)["running"], 30, 0.5), "it never went idle"
+    assert not Path(status["socket"]).exists()  # and left no socket behind

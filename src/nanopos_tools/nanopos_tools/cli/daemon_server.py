@@ -277,7 +277,8 @@ class Daemon:
 
     def _begin(self, request: dict[str, Any], reply: Callable[[dict[str, Any]], None],
                connection: _Connection | None) -> None:
-        self.last_request = time.monotonic()
+        if request.get("op") != "status":  # asking whether it runs does not keep it running
+            self.last_request = time.monotonic()
         op = getattr(self, f"op_{request.get('op', '')}", None)
         if op is None:
             reply({"ok": False, "error": f"unknown daemon request {request.get('op')!r}"})
