@@ -43,14 +43,16 @@ def test_node_list_through_the_daemon_is_whole_right_after_nodes_start_and_follo
     assert not any(n.startswith("/_") for n in _names(ros_session))
 
     # a node that stops leaves the list; the one still running never does
-    trajectory.stop()
+    stopped_with = trajectory.stop()
 
     def trajectory_gone() -> bool:
         names = set(_names(ros_session))
         assert "/stage" in names, names
         return "/trajectory" not in names
 
-    assert ros_session.wait_until(trajectory_gone, 40, 0.3), "the stopped node stayed in the list"
+    # a clean end is seen at once; a process that had to be killed stays until its DDS lease (20 s) ends
+    assert ros_session.wait_until(trajectory_gone, 40, 0.3), (
+        f"the stopped node stayed in the list (exit {stopped_with}): {trajectory.output()[-600:]}")
     again = ros_session.start_node("nanopos_plant", "trajectory")
     assert again.wait_for_output("trajectory ready", 60), again.output()
     assert NODES <= set(_names(ros_session))
