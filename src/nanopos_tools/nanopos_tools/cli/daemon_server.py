@@ -116,7 +116,7 @@ class Daemon:
         self.graph_changed = self.started
         self.parameter_clients: dict[str, Any] = {}
         self.stopping = False
-        # a request wakes the executor's wait at once (else it is picked up at the end of a 50 ms spin)
+        # a request wakes the executor's wait at once (else it is picked up at the end of a 100 ms spin)
         self.wake = self.node.create_guard_condition(lambda: None)
 
     # -- the graph, as the direct path reads it
@@ -303,9 +303,9 @@ class Daemon:
     def run(self) -> None:
         last_track = 0.0
         while not self.stopping:
-            self.executor.spin_once(timeout_sec=0.005 if self.tasks else 0.05)
+            self.executor.spin_once(timeout_sec=0.005 if self.tasks else 0.1)  # a request wakes it (self.wake)
             now = time.monotonic()
-            if now - last_track >= 0.05:
+            if now - last_track >= 0.1:  # the quiet rule needs no finer time
                 self._track_graph()
                 last_track = now
             while True:
