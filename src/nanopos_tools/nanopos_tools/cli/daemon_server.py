@@ -58,6 +58,8 @@ def _python(value: Any) -> Any:
     """A parameter value as JSON can carry it (a byte array as its numbers)."""
     if isinstance(value, (bytes, bytearray)):
         return list(value)
+    if hasattr(value, "tolist"):  # an array.array from a message's array field
+        return value.tolist()
     if isinstance(value, (list, tuple)):
         return [_python(v) for v in value]
     return value
