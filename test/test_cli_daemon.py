@@ -29,14 +29,23 @@ def _status(ros_session) -> dict:
     return json.loads(ros_session.nanopos("daemon", "status", "--json", check=True).stdout)
 
 
+# A node that starts while the daemon runs is known to the daemon only once their participants have
+# met and exchanged endpoints: ~0.5 s after the node says it is ready, measured here at load 2-4 (the
+# daemon announces itself every 0.25 s). The direct path would need its 3.5 s discovery wait for it,
+# so that is the bound a node that starts later must be listed within.
+DIRECT_DISCOVERY_S = 3.5
+
+
 def test_node_list_through_the_daemon_is_whole_right_after_nodes_start_and_follows_them(ros_session) -> None:
-    assert ros_session.nanopos("daemon", "start", check=True).stdout.strip() == "The daemon has been started"
-    # nodes that start after the daemon: listed as soon as they say they are up, every time
+    # nodes running, then the daemon's first answer: it waits its discovery as the direct path does
     stage = ros_session.start_node("nanopos_plant", "stage")
     trajectory = ros_session.start_node("nanopos_plant", "trajectory")
     assert stage.wait_for_output("stage ready", 60), stage.output()
     assert trajectory.wait_for_output("trajectory ready", 60), trajectory.output()
-    for _ in range(5):
+    assert _status(ros_session)["running"] is False
+    assert NODES <= set(_names(ros_session)), "a fresh daemon listed before its discovery was done"
+    assert _status(ros_session)["running"] is True  # started by that first command
+    for _ in range(5):  # and every answer after it is whole
         assert NODES <= set(_names(ros_session)), "a node that runs was left out"
     # hidden: the daemon's own node, only with -a (as ros2 node list shows ros2cli's daemon)
     assert any(n.startswith("/_nanopos_daemon_") for n in _names(ros_session, "-a"))
@@ -53,15 +62,23 @@ def test_node_list_through_the_daemon_is_whole_right_after_nodes_start_and_follo
     # a clean end is seen at once; a process that had to be killed stays until its DDS lease (20 s) ends
     assert ros_session.wait_until(trajectory_gone, 40, 0.3), (
         f"the stopped node stayed in the list (exit {stopped_with}): {trajectory.output()[-600:]}")
+
+    # a node that starts while the daemon runs: listed within the direct path's discovery time of
+    # saying it is ready, then in every answer; the node that kept running in every answer meanwhile
     again = ros_session.start_node("nanopos_plant", "trajectory")
     assert again.wait_for_output("trajectory ready", 60), again.output()
-    assert NODES <= set(_names(ros_session))
+    ready = time.monotonic()
 
-    # a daemon that has only just started waits its discovery, as the direct path does: whole at once
-    assert ros_session.nanopos("daemon", "stop", check=True).stdout.strip() == "The daemon has been stopped"
-    assert _status(ros_session)["running"] is False
-    assert NODES <= set(_names(ros_session)), "a fresh daemon listed before its discovery was done"
-    assert _status(ros_session)["running"] is True  # started by that first command
+    def trajectory_back() -> bool:
+        names = set(_names(ros_session))
+        assert "/stage" in names, names
+        return "/trajectory" in names
+
+    assert ros_session.wait_until(trajectory_back, 30, 0.1), "the restarted node never showed up"
+    seen_after = time.monotonic() - ready
+    assert seen_after < DIRECT_DISCOVERY_S + 1.0, f"listed {seen_after:.2f} s after it was ready"  # + one answer
+    for _ in range(5):
+        assert NODES <= set(_names(ros_session)), "a node that runs was left out"
 
 
 def test_daemon_start_status_stop_and_a_stale_socket_is_replaced(ros_session) -> None:
