@@ -66,12 +66,66 @@ NOTE_MEASURE = (
     "amplifier and 100 kHz sensor bandwidths left out. With the sensor pole in, ‖D‖∞ drops 1–3 %."
 )
 NOTE_MRC = (
-    "differs: the MRC law (laws/model_reference.py, Table 3.7) is designed on the truncated model "
-    "(3.49); on the three-mode stage our T dips to 0.77 near 1 kHz and ‖D‖∞ peaks at 0.37 µm/V. "
-    "The design target itself, 1 − W_m with W_m a 7th-order Butterworth at 2 kHz, has a −3 dB "
-    "bandwidth of 321 Hz, below the thesis' 434 Hz, so the thesis' MRC loop is not the W_m design "
-    "as we read App. E; cause not resolved."
+    "issue 24 item 5: the readings of §3.4.7 / App. E (design model, evaluation plant, where d_u "
+    "enters, output of T, Table 3.7's cut-off assignment; W_m orders below 7 admit no solution of "
+    "(E.6)) are computed in reproductions/mrc_readings.py; the record keeps the reading nearest the "
+    "thesis' BW and ‖N‖₂ (distance √(ln²(BW/434) + ln²(‖N‖₂/55.2)))"
 )
+
+
+def mrc_records(baseline: Any, others_dinf: float) -> list[ReproductionRecord]:
+    """Table 3.8's MRC row: the nearest reading of App. E as the record, every reading in its note.
+
+    `baseline` are the measures of the Table 3.7 law on the stage as every other row is measured
+    (kept in `extra` as "as_implemented"; the 1-sample-delay records stay on that loop);
+    `others_dinf` is the largest |relative difference| of the other rows' ‖D‖∞ from the thesis'."""
+    from nanopos_control.reproductions import mrc_readings
+
+    results = mrc_readings.all_results()
+    kept = mrc_readings.closest(results)
+    arg = mrc_readings.disturbance_argument(results)
+    fit = mrc_readings.cutoff_fit()
+    table = mrc_readings.table_text(results)
+    refused = mrc_readings.reference_order_admissible(3)
+    e3, e3_label = arg.nearest_to_e3
+    d_conclusion = (
+        f"‖D‖∞ = 295×10⁻⁵ µm/V refuted as d_u→w of any reading: the other rows' ‖D‖∞ match ours "
+        f"within {100 * others_dinf:.2f} % with d_u at u_a on the full stage (so the definition is ours), "
+        f"and the smallest MRC reading is "
+        f"{arg.smallest_reading / UM:.3g} µm/V ({arg.smallest_reading / THESIS_TABLE_3_8['MRC'][2]:.0f}× the "
+        f"printed value). The printed value is {arg.static_compliance / THESIS_TABLE_3_8['MRC'][2]:.1f}× below "
+        f"the static compliance G_w(0) = {arg.static_compliance / UM:.4f} µm/V; since D = G_w S_I (3.12), it "
+        f"would need |S_I| ≤ ½, so |L_I| ≥ 1, up to {arg.half_band_hz:.0f} Hz (where |G_w| falls below twice it), "
+        f"while our loop's gain crosses 1 last at {arg.loop_crossover_hz:.0f} Hz and W_r = W_a cut off at 3 kHz. "
+        f"Even the grid cut-offs that fit BW and ‖N‖₂ best (f_m {fit.reading.cutoffs_hz[1]:g}, "
+        f"f_l {fit.reading.cutoffs_hz[2]:g} Hz: {fit.bandwidth_hz:.0f} Hz, {fit.h2_noise:.1f}) give "
+        f"{fit.hinf_disturbance / UM:.3g} µm/V. Argued misprint: an exponent of 10⁻³ (0.295 µm/V, like the "
+        f"other rows): the nearest reading ({e3_label}) is {100 * e3:+.0f} % from it; not proven."
+    )
+    common = (f"kept reading: {kept.reading.label} (distance {kept.distance:.3f}; Table 3.7 as printed: "
+              f"{next(r.distance for r in results if r.reading == mrc_readings.BASELINE):.3f}).")
+    not_comparable = ("unresolved (issue 24 item 5): no reading of App. E reproduces the MRC row; "
+                      "the nearest is kept, the readings are in the bandwidth record's note")
+    extra = {"reading": kept.reading.label, "distance": kept.distance,
+             "readings": [{"label": r.reading.label, "bandwidth_hz": r.bandwidth_hz, "h2_noise": r.h2_noise,
+                           "hinf_disturbance": r.hinf_disturbance, "distance": r.distance, "stable": r.stable,
+                           "cutoffs_hz": r.reading.cutoffs_hz}
+                          for r in results]}
+    bw, n2, dinf, _ = THESIS_TABLE_3_8["MRC"]
+    return [
+        ReproductionRecord("3.8", "MRC", "bandwidth_hz", kept.bandwidth_hz, bw, "Hz",
+                           f"{NOTE_MRC}; {common} Readings, nearest first: {table}. W_m of order 3: {refused}.",
+                           extra={**extra, "as_implemented": baseline.bandwidth_hz}, not_comparable=not_comparable),
+        ReproductionRecord("3.8", "MRC", "h2_noise", kept.h2_noise, n2, "√Hz", f"{NOTE_MRC}; {common}",
+                           extra={**extra, "as_implemented": baseline.h2_noise}, not_comparable=not_comparable),
+        ReproductionRecord("3.8", "MRC", "hinf_disturbance", kept.hinf_disturbance, dinf, "m/V",
+                           f"{common} {d_conclusion}",
+                           extra={**extra, "as_implemented": baseline.hinf_disturbance,
+                                  "half_band_hz": arg.half_band_hz, "loop_crossover_hz": arg.loop_crossover_hz,
+                                  "smallest_reading": arg.smallest_reading, "nearest_to_e3": e3,
+                                  "cutoff_fit": fit.hinf_disturbance, "others_dinf": others_dinf},
+                           not_comparable=not_comparable),
+    ]
 
 
 def thesis_law(row: str) -> Any:
@@ -127,18 +181,19 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
             plant = loop_plant(PRESET, include_instrumentation=False)
             m = loop_measures(law, plant)
             delayed = loop_measures(law, with_input_delay(plant, 1.0 / FS))
-        if row == "MRC":  # issue 24 item 5: the readings of App. E are tabulated elsewhere
-            note, tol, cause, other = "", None, "", NOTE_MRC.removeprefix("differs: ")
+        if row == "MRC":  # issue 24 item 5: the nearest reading of App. E (reproductions/mrc_readings.py)
+            others = [abs(r.rel_diff or math.inf) for r in records
+                      if r.quantity == "hinf_disturbance" and r.row in THESIS_TABLE_3_8 and r.row != "MRC"]
+            records += mrc_records(m, max(others, default=math.nan))
         else:
-            note, tol, cause, other = NOTE_MEASURE, TOL_MEASURE, CAUSE_MEASURE, ""
-        records += [
-            ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", note, tol,
-                               cause=cause, not_comparable=other),
-            ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", note, tol,
-                               cause=cause, not_comparable=other),
-            ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", note, tol,
-                               cause=cause, not_comparable=other),
-        ]
+            records += [
+                ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", NOTE_MEASURE, TOL_MEASURE,
+                                   cause=CAUSE_MEASURE),
+                ReproductionRecord("3.8", row, "h2_noise", m.h2_noise, n2, "√Hz", NOTE_MEASURE, TOL_MEASURE,
+                                   cause=CAUSE_MEASURE),
+                ReproductionRecord("3.8", row, "hinf_disturbance", m.hinf_disturbance, dinf, "m/V", NOTE_MEASURE,
+                                   TOL_MEASURE, cause=CAUSE_MEASURE),
+            ]
         for quantity, unit in (("bandwidth_hz", "Hz"), ("h2_noise", "√Hz"), ("hinf_disturbance", "m/V")):
             value, undelayed = getattr(delayed, quantity), getattr(m, quantity)
             records.append(ReproductionRecord(
