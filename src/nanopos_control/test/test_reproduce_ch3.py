@@ -172,7 +172,7 @@ def test_mrc_printed_disturbance_norm_is_argued_not_a_d_u_to_w_norm(mrc_row: dic
     """The other rows confirm the ‖D‖∞ definition; every MRC reading lies ≥ 10× above 295×10⁻⁵ µm/V,
     and that value would need the input loop gain ≥ 1 far above our loop's crossover."""
     d = mrc_row["hinf_disturbance"]
-    assert d.extra["others_dinf"] < 0.01
+    assert d.extra["others_dinf"] < 0.01 and d.extra["others_n2"] < 0.01  # no row-specific normalisation
     assert d.extra["smallest_reading"] > 10 * d.thesis
     assert d.extra["cutoff_fit"] > 10 * d.thesis
     assert d.extra["half_band_hz"] > 2 * d.extra["loop_crossover_hz"]

@@ -73,12 +73,13 @@ NOTE_MRC = (
 )
 
 
-def mrc_records(baseline: Any, others_dinf: float) -> list[ReproductionRecord]:
+def mrc_records(baseline: Any, others_dinf: float, others_n2: float) -> list[ReproductionRecord]:
     """Table 3.8's MRC row: the nearest reading of App. E as the record, every reading in its note.
 
     `baseline` are the measures of the Table 3.7 law on the stage as every other row is measured
     (kept in `extra` as "as_implemented"; the 1-sample-delay records stay on that loop);
-    `others_dinf` is the largest |relative difference| of the other rows' ‖D‖∞ from the thesis'."""
+    `others_dinf`, `others_n2`: the largest |relative difference| of the other rows' ‖D‖∞ and ‖N‖₂
+    from the thesis' — whether they share our definitions (no normalisation of their own)."""
     from nanopos_control.reproductions import mrc_readings
 
     results = mrc_readings.all_results()
@@ -103,7 +104,8 @@ def mrc_records(baseline: Any, others_dinf: float) -> list[ReproductionRecord]:
         f"other rows): the nearest reading ({e3_label}) is {100 * e3:+.0f} % from it; not proven."
     )
     common = (f"kept reading: {kept.reading.label} (distance {kept.distance:.3f}; Table 3.7 as printed: "
-              f"{next(r.distance for r in results if r.reading == mrc_readings.BASELINE):.3f}).")
+              f"{next(r.distance for r in results if r.reading == mrc_readings.BASELINE):.3f}). The other rows' "
+              f"‖N‖₂ match ours within {100 * others_n2:.2f} % (n_y before W_a, to w, unnormalised).")
     not_comparable = ("unresolved (issue 24 item 5): no reading of App. E reproduces the MRC row; "
                       "the nearest is kept, the readings are in the bandwidth record's note")
     extra = {"reading": kept.reading.label, "distance": kept.distance,
@@ -123,9 +125,17 @@ def mrc_records(baseline: Any, others_dinf: float) -> list[ReproductionRecord]:
                            extra={**extra, "as_implemented": baseline.hinf_disturbance,
                                   "half_band_hz": arg.half_band_hz, "loop_crossover_hz": arg.loop_crossover_hz,
                                   "smallest_reading": arg.smallest_reading, "nearest_to_e3": e3,
-                                  "cutoff_fit": fit.hinf_disturbance, "others_dinf": others_dinf},
+                                  "cutoff_fit": fit.hinf_disturbance, "others_dinf": others_dinf,
+                                  "others_n2": others_n2},
                            not_comparable=not_comparable),
     ]
+
+
+def _largest_rel_diff(records: list[ReproductionRecord], quantity: str) -> float:
+    """max |ours/thesis − 1| of `quantity` over the Table 3.8 rows other than MRC (nan if none yet)."""
+    diffs = [abs(r.rel_diff if r.rel_diff is not None else math.inf) for r in records
+             if r.quantity == quantity and r.row in THESIS_TABLE_3_8 and r.row != "MRC"]
+    return max(diffs, default=math.nan)
 
 
 def thesis_law(row: str) -> Any:
@@ -182,9 +192,8 @@ def table_3_8(quick: bool = True) -> list[ReproductionRecord]:
             m = loop_measures(law, plant)
             delayed = loop_measures(law, with_input_delay(plant, 1.0 / FS))
         if row == "MRC":  # issue 24 item 5: the nearest reading of App. E (reproductions/mrc_readings.py)
-            others = [abs(r.rel_diff or math.inf) for r in records
-                      if r.quantity == "hinf_disturbance" and r.row in THESIS_TABLE_3_8 and r.row != "MRC"]
-            records += mrc_records(m, max(others, default=math.nan))
+            records += mrc_records(m, _largest_rel_diff(records, "hinf_disturbance"),
+                                   _largest_rel_diff(records, "h2_noise"))
         else:
             records += [
                 ReproductionRecord("3.8", row, "bandwidth_hz", m.bandwidth_hz, bw, "Hz", NOTE_MEASURE, TOL_MEASURE,
