@@ -8,9 +8,8 @@ import signal
 import uuid
 from pathlib import Path
 
+import nbformat  # pinned in requirements.txt with nbclient and ipykernel
 import pytest
-
-nbformat = pytest.importorskip("nbformat")  # pinned in requirements.txt; a clear skip if the venv lacks it
 
 NOTEBOOK = Path(__file__).resolve().parents[1] / "docs" / "tutorial.ipynb"
 # per cell: a loaded 2-core machine runs an experiment or an identification in about a minute
@@ -65,6 +64,7 @@ def test_tutorial_runs_headless_and_shows_what_it_claims(tmp_path: Path, ros_ses
         except CellExecutionError as error:
             pytest.fail(f"a cell of {NOTEBOOK.name} failed:\n{str(error)[-3000:]}")
     finally:
+        nbformat.write(notebook, tmp_path / "executed.ipynb")  # what ran, outputs and all, to look at
         # the kernel and anything a cell left behind (a run cut off by the timeout): ended by pid
         for pid in _marked_processes(marker):
             try:
