@@ -56,8 +56,10 @@ def test_one_drain_period() -> None:
 
 def test_one_node_loop_runner() -> None:
     """rclpy's context is created and shut down in one place, `run_node_loop` (executor shut down
-    first: the fix for the SIGSEGV on SIGINT); the CLI's own short-lived context is the one other."""
-    runner = {"nanopos_plant/nanopos_plant/nodes/common.py", "nanopos_tools/nanopos_tools/cli/ros.py"}
+    first: the fix for the SIGSEGV on SIGINT); the CLI's own short-lived context and the CLI daemon's
+    long-lived one (a graph cache, no node of the suite) are the others."""
+    runner = {"nanopos_plant/nanopos_plant/nodes/common.py", "nanopos_tools/nanopos_tools/cli/ros.py",
+              "nanopos_tools/nanopos_tools/cli/daemon_server.py"}
     for call in ("rclpy.init", "rclpy.shutdown", "rclpy.try_shutdown"):
         where = sorted(name for name, tree in MODULES.items() if _called(tree, call))
         assert set(where) <= runner, f"{call} outside run_node_loop: {where}"

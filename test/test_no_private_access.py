@@ -26,6 +26,8 @@ ALLOWED = {
     ("nanopos_plant/nanopos_plant/nodes/startup.py", "_exit"):
         "os._exit: the standard library's documented exit without cleanup handlers (a signal before "
         "any ROS context exists, the last step after shutdown); public despite the underscore",
+    ("nanopos_tools/nanopos_tools/cli/daemon_server.py", "_exit"):
+        "os._exit, as in startup.py: the daemon ends without interpreter finalisation after its rclpy context",
     ("nanopos_plant/nanopos_plant/nodes/common.py", "_parameter_overrides"):
         "rclpy.node.Node keeps the command line's and parameter files' values there and has no public "
         "accessor: needed to tell a use_sim_time (or a YAML-boolean string) the user gave from the default",

@@ -77,7 +77,7 @@ def c_identifier(text: str) -> str:
     return ident
 
 
-def _header_comment(law: LinearControlLaw, info: ExportInfo, precision: str, name: str) -> str:
+def header_comment(law: LinearControlLaw, info: ExportInfo, precision: str, name: str) -> str:
     fs = info.sample_rate_hz
     a, _, _, _ = law.discrete_matrices()
     method = getattr(law, "discretisation", "tustin")
@@ -126,7 +126,7 @@ def export_lti_c(law: LinearControlLaw, info: ExportInfo, precision: str = "doub
     real = f"{name}_real"
     y_args = ["y"] if len(channels) == 1 else [f"y_{c_identifier(ch)}" for ch in channels]
     signature = f"{real} {name}_step({name}_state *s, {real} r" + "".join(f", {real} {y}" for y in y_args) + ")"
-    comment = _header_comment(law, info, precision, name)
+    comment = header_comment(law, info, precision, name)
     measured = f" and the measurement{'s' if len(channels) > 1 else ''} ({', '.join(channels)})" if channels else ""
 
     header = comment + f"""#ifndef {macro}_H
@@ -243,9 +243,10 @@ def describe_state(law: Any) -> str:
     if isinstance(law, HysteresisCompensation):
         return "state eta_h, v_prev, u_c (fixed compensator parameters; estimators not exported)"
     if hasattr(law, "estimator") and hasattr(law, "update_controller"):  # the MRAC of chapter 6
-        reg = law._regressor  # what the C mirrors (export/mrac_c.py)
-        return (f"filter bank of {law._ad.shape[0]} states, regressor filters of {reg._u_filter.a.shape[0]} + "
-                f"{reg._y_filter.a.shape[0]}, adaptive law of 17")
+        reg = law.regressor  # what the C mirrors (export/mrac_c.py)
+        states = law.filter_bank[0].shape[0]
+        return (f"filter bank of {states} states, regressor filters of {reg.input_filter.a.shape[0]} + "
+                f"{reg.output_filter.a.shape[0]}, adaptive law of 17")
     return f"state order {len(law.sigma)} (sigma_1, sigma_2)"
 
 

@@ -33,10 +33,10 @@ from numpy.typing import NDArray
 
 from nanopos_control.export.lti_c import (
     PRECISIONS,
-    _header_comment,
     ascii_text,
     c_identifier,
     example_main,
+    header_comment,
 )
 from nanopos_control.export.schemes import ExportInfo
 
@@ -157,7 +157,7 @@ def _mrc_spec(law: Any) -> LiveSpec:
                                 two_pi * p.observer_cutoff_hz)
     w = mapping.frequency_scale
     lam = np.asarray(mapping.lambda_poly, dtype=float)
-    n_s = mapping._s[0].shape[0]
+    n_s = mapping.sylvester_terms[0][0].shape[0]
     n = lam.size - 1  # 6: θ_1, θ_2 have n entries, the law has n + 1 states
     fields = (_positive("plant_gain", "m/(s^2 V)", 1e12), _positive("plant_damping", "1/s", 1e7),
               _positive("plant_stiffness", "1/s^2", 1e14))
@@ -173,12 +173,12 @@ def _mrc_spec(law: Any) -> LiveSpec:
 
     helpers = f"""
 /* ModelReferenceMap (E.5)-(E.6) for the exported cut-offs: S = S0 + (a_1/w) S1 + (a_0/w^2) S2, p likewise */
-static const {{real}} MS0[{n_s}][{n_s}] = {arr(mapping._s[0])};
-static const {{real}} MS1[{n_s}][{n_s}] = {arr(mapping._s[1])};
-static const {{real}} MS2[{n_s}][{n_s}] = {arr(mapping._s[2])};
-static const {{real}} MP0[{n_s}] = {arr(mapping._p[0])};
-static const {{real}} MP1[{n_s}] = {arr(mapping._p[1])};
-static const {{real}} MP2[{n_s}] = {arr(mapping._p[2])};
+static const {{real}} MS0[{n_s}][{n_s}] = {arr(mapping.sylvester_terms[0][0])};
+static const {{real}} MS1[{n_s}][{n_s}] = {arr(mapping.sylvester_terms[0][1])};
+static const {{real}} MS2[{n_s}][{n_s}] = {arr(mapping.sylvester_terms[0][2])};
+static const {{real}} MP0[{n_s}] = {arr(mapping.sylvester_terms[1][0])};
+static const {{real}} MP1[{n_s}] = {arr(mapping.sylvester_terms[1][1])};
+static const {{real}} MP2[{n_s}] = {arr(mapping.sylvester_terms[1][2])};
 static const {{real}} LAMBDA_[{n + 1}] = {arr(lam)}; /* Lambda of (E.3) in s' */
 
 /* ModelReferenceDesign.controller_state_space() of the map's theta_c: 0 if (E.6) fails */
@@ -328,7 +328,7 @@ def export_live_lti_c(law: Any, info: ExportInfo, spec: LiveSpec, precision: str
     signature = f"{real} {name}_step({name}_state *s, {real} r" + "".join(f", {real} {y}" for y in y_args) + ")"
     params = dataclasses.asdict(law.params)
     live = [f.name for f in spec.fields]
-    comment = _header_comment(law, info, precision, name)
+    comment = header_comment(law, info, precision, name)
     # the baked export's closing words on set_params do not hold here
     comment = comment.replace(" * There is no set_params: an LTI law's parameters are inside its discrete matrices;\n"
                               " * to change one, export again (nanopos export ... --params FILE).\n",
@@ -411,7 +411,7 @@ const char *{name}_set_params({name}_state *s, const {name}_params *p);
     if n == 0:
         step.append("    (void)s->x;")
     step.append("    return u;")
-    tustin = _tustin_c(n, m, real) if n else ""
+    tustin = tustin_c(n, m, real) if n else ""
     helpers = spec.helpers.replace("{real}", real)
     discretise_call = ("    if (!tustin_(ac, bc, cc, dc, ad, bd, cd, dd)) {\n"
                        "        return \"the discretisation failed (I - (T/2) A singular or a non-finite entry)\";\n"
@@ -528,7 +528,7 @@ def ascii_text_block(lines: Sequence[str]) -> str:
     return "".join((" * " + ascii_text(line)).rstrip() + "\n" for line in lines)
 
 
-def _tustin_c(n: int, m: int, real: str, suffix: str = "") -> str:
+def tustin_c(n: int, m: int, real: str, suffix: str = "") -> str:
     """scipy's cont2discrete(gbt, alpha = 1/2) for an n-state, m-input, 1-output law, in C."""
     return f"""
 /* LU factorisation with partial pivoting of an {n}x{n} matrix in place (as LAPACK dgetrf: the first

@@ -82,18 +82,18 @@ def export_mrac_c(law: Any, info: ExportInfo, precision: str = "double", name: s
     arr = lambda v: _array(v, precision)  # noqa: E731
     p = law.params
     fs = float(law.sample_rate_hz)
-    reg = law._regressor
-    uf, yf = reg._u_filter, reg._y_filter
-    mapping = law._mapping
-    g0 = law._map(np.asarray(p.theta0, dtype=float))  # the gains at θ_p(0), whatever the law has learnt since
+    reg = law.regressor
+    uf, yf = reg.input_filter, reg.output_filter
+    mapping = law.mapping
+    g0 = law.map_gains(np.asarray(p.theta0, dtype=float))  # the gains at θ_p(0), whatever the law has learnt since
     if isinstance(g0, str):
         raise ValueError(f"theta0 gives no model reference law: {g0}")
-    n = law._n  # 6: α/Λ of degree 5 over Λ of degree 6
-    nb = law._ad.shape[0]  # 2n + 1
+    n = law.order  # 6: α/Λ of degree 5 over Λ of degree 6
+    nb = law.filter_bank[0].shape[0]  # 2n + 1
     nu, ny = uf.a.shape[0], yf.a.shape[0]
-    ns = mapping._s[0].shape[0]  # 13 unknowns of (E.6)
+    ns = mapping.sylvester_terms[0][0].shape[0]  # 13 unknowns of (E.6)
     w = mapping.frequency_scale
-    cd, dd = law._cd, law._dd
+    _, _, cd, dd = law.filter_bank
     settings = info.params
     lines = [
         f"{name} - {info.title} (thesis {info.thesis_section}), scheme '{info.scheme}', exported by nanopos.",
@@ -238,8 +238,8 @@ const {name}_params {name}_exported_params = {{
 }};
 
 /* control law: the Tustin filter bank [alpha/Lambda v, alpha/Lambda y, int v] from [v, y] (E.1), sec. 6.4.1 */
-static const {real} AD[NB][NB] = {arr(law._ad)};
-static const {real} BD[NB][2] = {arr(law._bd)};
+static const {real} AD[NB][NB] = {arr(law.filter_bank[0])};
+static const {real} BD[NB][2] = {arr(law.filter_bank[1])};
 static const {real} CU[NB] = {arr(cd[-1])}; /* u = C_u x + D_u v */
 static const {real} DU = {lit(dd[-1, 0])};
 static const {real} C1[NP][NB] = {arr(cd[:n])};
@@ -252,12 +252,12 @@ static const {real} W_Y0 = {lit(g0.w_y)}, C00 = {lit(g0.c0)}, DEN0 = {lit(g0.den
 static const {real} THETA0[3] = {arr(np.asarray(p.theta0, dtype=float))};
 /* theta_p(0) projected to the exported bounds (IntegralAdaptiveLaw._initial_state) */
 /* map (E.5)-(E.6): S = S0 + (a_1/w) S1 + (a_0/w^2) S2, p likewise (ModelReferenceMap._s, ._p) */
-static const {real} S0[NS][NS] = {arr(mapping._s[0])};
-static const {real} S1[NS][NS] = {arr(mapping._s[1])};
-static const {real} S2[NS][NS] = {arr(mapping._s[2])};
-static const {real} P0[NS] = {arr(mapping._p[0])};
-static const {real} P1[NS] = {arr(mapping._p[1])};
-static const {real} P2[NS] = {arr(mapping._p[2])};
+static const {real} S0[NS][NS] = {arr(mapping.sylvester_terms[0][0])};
+static const {real} S1[NS][NS] = {arr(mapping.sylvester_terms[0][1])};
+static const {real} S2[NS][NS] = {arr(mapping.sylvester_terms[0][2])};
+static const {real} P0[NS] = {arr(mapping.sylvester_terms[1][0])};
+static const {real} P1[NS] = {arr(mapping.sylvester_terms[1][1])};
+static const {real} P2[NS] = {arr(mapping.sylvester_terms[1][2])};
 static const {real} W_SCALE = {lit(w)}, W_SCALE2 = {lit(w ** 2)}, W_SCALE3 = {lit(w ** 3)};
 static const {real} FC4 = {lit((mapping.filter_cutoff / w) ** 4)}; /* (omega_c/w)^4 of k_p = b_0 omega_c^4 */
 static const {real} K_M = {lit(mapping.k_m)};

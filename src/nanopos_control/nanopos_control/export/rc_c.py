@@ -33,7 +33,7 @@ from nanopos_control.export.lti_c import (
     sum_text,
     void_unused,
 )
-from nanopos_control.export.lti_live import _tustin_c, check_lines, live_spec
+from nanopos_control.export.lti_live import check_lines, live_spec, tustin_c
 from nanopos_control.export.schemes import ExportInfo
 from nanopos_control.laws.base import LinearControlLaw
 
@@ -398,7 +398,7 @@ def _inner_source(name: str, real: str, precision: str, inner: Any, spec: Any, p
                   f"static const {real} BN_[{n_pre}] = {_matrix_text(bn[:, 0], precision)};",
                   f"static const {real} CN_[{n_pre}] = {_matrix_text(cn[0], precision)};",
                   f"static const {real} DN_ = {lit(dn[0, 0])};"]
-        lines.append(_tustin_c(n_pre, 1, real, "_p"))
+        lines.append(tustin_c(n_pre, 1, real, "_p"))
         pre_build = [
             f"    for (i = 0; i < {n_pre}; ++i) {{ /* reference_prefilter(): A = w A_n, B = w B_n */",
             f"        for (j = 0; j < {n_pre}; ++j) pac[i][j] = w * AN_[i][j];",
@@ -410,7 +410,7 @@ def _inner_source(name: str, real: str, precision: str, inner: Any, spec: Any, p
             '        return "the reference prefilter\'s discretisation failed";',
             "    }",
         ]
-    lines.append(_tustin_c(n_in, 2, real, "_i"))
+    lines.append(tustin_c(n_in, 2, real, "_i"))
     copy_pre = [f"    for (i = 0; i < {n_pre}; ++i) {{",
                 f"        for (j = 0; j < {n_pre}; ++j) s->pad[i][j] = {{src}}AD[i][j];",
                 "        s->pbd[i][0] = {src}BD[i][0];",

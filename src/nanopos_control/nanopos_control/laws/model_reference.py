@@ -219,6 +219,12 @@ class ModelReferenceMap:
         self._s = (s0, s1 - s0, s2 - s0)
         self._p = (p0, p1 - p0, p2 - p0)
 
+    @property
+    def sylvester_terms(self) -> tuple[tuple[FloatArray, ...], tuple[FloatArray, ...]]:
+        """((S0, S1, S2), (p0, p1, p2)) of (E.6): S = S0 + (a_1/w) S1 + (a_0/w²) S2, p likewise (what a C
+        export of the map tabulates)."""
+        return self._s, self._p
+
     def sylvester(self, plant_damping: float, plant_stiffness: float) -> tuple[FloatArray, FloatArray]:
         """S and p of (E.6) (k_p-columns equilibrated) in the scaled variable."""
         w = self.frequency_scale

@@ -251,6 +251,30 @@ class ModelReferenceAdaptiveControl:
         self._dd = np.asarray(bank.D, dtype=float)
         self._n = n
 
+    @property
+    def regressor(self) -> RegressorFilter:
+        """The regressor filters of the adaptive law (6.x), as the law runs them."""
+        return self._regressor
+
+    @property
+    def mapping(self) -> ModelReferenceMap:
+        """The θ_p → θ̄_c map (E.5)–(E.6) for the law's cut-offs."""
+        return self._mapping
+
+    @property
+    def order(self) -> int:
+        """n: θ_1, θ_2 have n entries, the control law's filter bank 2n + 1 states."""
+        return self._n
+
+    @property
+    def filter_bank(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(A_d, B_d, C_d, D_d) of the Tustin filter bank [α/Λ v, α/Λ y, ∫v] from [v, y] (E.1)."""
+        return self._ad, self._bd, self._cd, self._dd
+
+    def map_gains(self, theta_p: FloatArray) -> _Gains | str:
+        """The control gains θ̄_c for plant estimates θ_p (E.5)–(E.6); a reason string when it fails."""
+        return self._map(theta_p)
+
     def _map(self, theta_p: FloatArray) -> _Gains | str:
         """θ_p → θ → θ̄_c (E.5)–(E.6) folded into the bank; a reason string when it fails."""
         b0, a1, a0 = (float(v) for v in theta_p)

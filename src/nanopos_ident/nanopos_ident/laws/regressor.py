@@ -166,6 +166,16 @@ class RegressorFilter:
         self._u_filter = DiscreteFilter(u_path, sample_rate_hz, u_method)
         self._y_filter = DiscreteFilter(_derivative_outputs(prefilter), sample_rate_hz, y_method)
 
+    @property
+    def input_filter(self) -> DiscreteFilter:
+        """The discrete filter of the input path (pre-filter, and the chain if any)."""
+        return self._u_filter
+
+    @property
+    def output_filter(self) -> DiscreteFilter:
+        """The discrete filter giving the pre-filtered output and its derivatives."""
+        return self._y_filter
+
     def reset(self) -> None:
         """Zero all filter states."""
         self._u_filter.reset()

@@ -71,7 +71,7 @@ def socket_path(environ: Any = None) -> Path:
     return Path(directory) / f"{domain}-{digest}.sock"
 
 
-def _private_directory(path: Path) -> None:
+def private_directory(path: Path) -> None:
     try:
         path.mkdir(mode=0o700, exist_ok=True)
     except OSError as error:
@@ -185,7 +185,7 @@ def start(environ: Any = None) -> tuple[DaemonClient, bool]:
     if _alive(path) is not None:
         return DaemonClient(path), False
     try:
-        _private_directory(path.parent)
+        private_directory(path.parent)
         lock = open(path.with_suffix(".lock"), "w")  # noqa: SIM115 - held until the daemon answers
     except OSError as error:
         raise DaemonUnavailable(str(error)) from None

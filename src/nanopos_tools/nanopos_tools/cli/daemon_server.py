@@ -24,7 +24,7 @@ from nanopos_tools.cli.daemon import (
     GRAPH_QUIET_S,
     IDLE_S,
     IDLE_VARIABLE,
-    _private_directory,
+    private_directory,
 )
 from nanopos_tools.cli.ros import CliError
 
@@ -405,7 +405,7 @@ def _bind(path: Path, daemon: Daemon) -> _Server:
 
 
 def serve(path: Path, idle_s: float) -> int:
-    _private_directory(path.parent)
+    private_directory(path.parent)
     daemon = Daemon(path, idle_s)
     server = _bind(path, daemon)
     thread = threading.Thread(target=server.serve_forever, name="nanopos-daemon-socket", daemon=True)
