@@ -7,7 +7,10 @@ KERNEL_SOURCES := $(shell find src -path '*/nanopos_*/models/*.py' -o -path '*/n
                     -o -path '*/nanopos_control/analysis/*.py' -o -path '*/nanopos_control/tuning/*.py' \
                     -o -path '*/nanopos_control/export/*.py' | sort) \
                   $(addprefix src/nanopos_plant/nanopos_plant/,guarded_stage.py safe_output.py stuck_sensor.py \
-                    stage_events.py stage_parameters.py lockstep_protocol.py frame_checks.py)
+                    stage_events.py stage_parameters.py lockstep_protocol.py frame_checks.py parameter_spec.py \
+                    trajectory_parameters.py nodes/stage_specs.py) \
+                  $(addprefix src/nanopos_control/nanopos_control/,law_binding.py law_ports.py) \
+                  src/nanopos_ident/nanopos_ident/frame_identifier.py
 
 .PHONY: help setup build demo test lint pytest bench soak clean
 

@@ -144,10 +144,10 @@ def test_a_diverging_fixed_parameter_mrc_is_not_ok(tmp_path, ros_session):
     # the MRC designed for a plant with a fifth of the stage's gain b0 (the closed-loop check is
     # off, as a user who knows better would set it): u bangs between the rails, 16 µm RMS error on
     # a 1.5 µm triangle in the kernel; the MRAC node's status must say so, not OK
-    from nanopos_ident.nodes.mrac_controller_node import _defaults
+    from nanopos_ident.laws.mrac_settings import mrac_defaults
     from nanopos_plant.models.presets import get_preset
 
-    theta0 = list(_defaults(get_preset("table_6_1_payload")).theta0)
+    theta0 = list(mrac_defaults(get_preset("table_6_1_payload")).theta0)
     theta0[0] *= 0.2
     path = experiment(tmp_path, "mrcwrong", 0.1, {"preset": "table_6_1_payload", "seed": 1, "payload_on": False},
                       [{"name": "mrc", "nodes": ["mrac_controller"], "parameters": {"mrac_controller": {

@@ -12,12 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nanopos_ident.nodes.frame_identifier import (
-    ESTIMATE_NAMES,
-    FrameIdentifier,
-    IdentifierConfig,
-    derived_with_variance,
-)
+from nanopos_ident.frame_identifier import ESTIMATE_NAMES, FrameIdentifier, IdentifierConfig
+from nanopos_ident.laws.regressor import derived_with_variance
 from nanopos_ident.offline import identify
 
 FS = 10e3

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from nanopos_ident.laws.mrac import default_bounds
-from nanopos_ident.laws.mrac_settings import MracSettings, TrackingTally, derived_variances, initial_theta
+from nanopos_ident.laws.mrac_settings import MracSettings, TrackingTally, initial_theta
+from nanopos_ident.laws.regressor import derived_with_variance
 from nanopos_plant.models.presets import get_preset
 
 
@@ -47,9 +48,11 @@ def test_the_initial_estimate_of_a_payload_preset_is_its_no_payload_twins() -> N
 
 
 def test_derived_variances_are_the_first_order_propagation() -> None:
+    # the MRAC node publishes the derived variances from its estimator's diagonal through the
+    # identifier's propagation (one function, issue 22 item 3)
     theta = np.array([0.808, 77.6, 7.06e6])
     variances = np.array([1e-4, 4.0, 1e6])
-    f0, zeta, gain = derived_variances(theta, variances)
+    f0, zeta, gain = derived_with_variance(theta, variances)[1][3:]
     step = 1e-3 * theta  # central differences of f0, ζ, b0/a0 in each parameter (no cross terms)
 
     def derived(th: np.ndarray) -> np.ndarray:
@@ -59,7 +62,7 @@ def test_derived_variances_are_the_first_order_propagation() -> None:
                            / (2 * step[i]) for i in range(3)])
     expected = (jac**2) @ variances
     assert (f0, zeta, gain) == pytest.approx(tuple(expected), rel=1e-5)  # differences exact to O(step²)
-    assert all(math.isnan(v) for v in derived_variances(np.array([1.0, 1.0, 0.0]), variances))
+    assert all(math.isnan(v) for v in derived_with_variance(np.array([1.0, 1.0, 0.0]), variances)[1][3:])
 
 
 def test_the_tracking_tally_gives_the_rms_of_a_frame_and_starts_a_new_one() -> None:

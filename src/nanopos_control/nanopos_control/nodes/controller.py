@@ -46,7 +46,6 @@ import math
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import rclpy
@@ -54,10 +53,17 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
+# the ROS-free parts, importable from here as before (scheme node modules, nanopos_tools.names)
+from nanopos_control.law_binding import Docs as Docs
+from nanopos_control.law_binding import LawBinding as LawBinding
+from nanopos_control.law_binding import base_specs as base_specs
+from nanopos_control.law_binding import law_specs as law_specs
+from nanopos_control.law_binding import positive as positive
+from nanopos_control.law_ports import LawPort as LawPort
 from nanopos_control.laws.base import LinearControlLaw
 from nanopos_msgs.msg import ActuationFrame, ControllerLaw, ReferenceFrame, StageMeasurementFrame
 from nanopos_plant import frame_checks
-from nanopos_plant.models.presets import StagePreset, get_preset, preset_names
+from nanopos_plant.models.presets import get_preset
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import (
@@ -65,14 +71,10 @@ from nanopos_plant.nodes.common import (
     STATUS_OK,
     STATUS_WARN,
     NanoposNode,
-    ParameterSpec,
     params_from_values,
     run_node_loop,
-    specs_from_dataclass,
 )
 from nanopos_plant.nodes.lockstep import DRAIN_PERIOD_S, LockstepCallbackGroup, LockstepWait, drain
-
-Docs = Mapping[str, tuple[str, str, float | None, float | None]]
 
 # Frame intake of the distributed lockstep (issue 26 item 2). Reference frames are kept from the
 # loop's present frame up to this many frames ahead (the trajectory runs `lead_frames`, default 10,
@@ -84,72 +86,6 @@ REFERENCE_WINDOW_FRAMES = 1000
 REFERENCE_TIMEOUT_S = 1.0
 INTAKE_HOLD_S = 5.0  # /diagnostics stays WARN this long after a rejected or missing frame
 LAW_RESET_HOLD_S = 5.0  # ... and ERROR this long after the law was reset (non-finite output)
-
-
-@dataclass(frozen=True)
-class LawBinding:
-    """What a scheme node declares: the law, its params, their documentation and thesis tuning."""
-
-    law_type: type  # Xxx(params, sample_rate_hz) with step/reset/params/set_params
-    params_type: type  # frozen dataclass with validated()
-    docs: Docs  # field -> (description, unit, minimum, maximum)
-    defaults: Callable[[StagePreset], Any]  # thesis tuning for the plant preset
-    plant_preset: str = "table_3_1"  # the chapter's stage
-    role: str = "feedback"  # feedback | feedforward (order in the sample cycle)
-    read_only: tuple[str, ...] = ()
-    # node-level parameters the law relies on but does not state (e.g. PI²'s filter cut-off)
-    extra_specs: tuple[ParameterSpec, ...] = ()
-    extra_requirements: Callable[[Mapping[str, Any]], dict[str, Any]] | None = None
-
-
-class LawPort:
-    """The law as the loop kernel sees it: `step`/`reset` bound to the current law object."""
-
-    def __init__(self, law: Any) -> None:
-        self.bind(law)
-
-    def bind(self, law: Any) -> None:
-        self.law = law
-        self.step = law.step
-        self.reset = law.reset
-        self.sample_rate_hz = float(law.sample_rate_hz)
-        self.measurement_channels = tuple(getattr(law, "measurement_channels", ("displacement",)))
-
-
-def base_specs(binding: LawBinding) -> list[ParameterSpec]:
-    return [
-        ParameterSpec("axis", "x", "axis namespace of the topics", read_only=True, true_text="y"),
-        ParameterSpec("plant_preset", binding.plant_preset, "stage model the closed-loop check uses",
-                      choices=preset_names(), or_stage_file=True),
-        ParameterSpec("frame_size", 100, "samples per frame N (must equal the stage's)", "samples", 1, 100000,
-                      read_only=True),
-        ParameterSpec("check_stability", True, "reject parameter changes that make the loop on plant_preset "
-                      "unstable"),
-        ParameterSpec("stage_node", "stage", "distributed mode: the stage node whose parameters carry this "
-                      "law's stage requirements (a relative name is in this node's namespace)"),
-    ]
-
-
-def law_specs(binding: LawBinding, preset: StagePreset) -> list[ParameterSpec]:
-    """The parameters declared after the base ones: fs, the law's params fields (the thesis tuning for
-    `preset` as defaults) and the binding's extras. Also what `nanopos_tools.names` checks names against."""
-    defaults = _float_defaults(binding.defaults(preset))
-    return [
-        ParameterSpec("sample_rate_hz", float(preset.sample_rate_hz), "loop sample rate fs (must equal the "
-                      "stage's; default: the plant preset's chapter)", "Hz", 1.0, 10e6, read_only=True),
-        *specs_from_dataclass(binding.params_type, binding.docs, defaults, binding.read_only),
-        *binding.extra_specs,
-    ]
-
-
-def _float_defaults(instance: Any) -> Any:
-    """The defaults dataclass with numpy scalars turned into Python floats (ROS parameter types)."""
-    changes = {}
-    for f in dataclasses.fields(instance):
-        value = getattr(instance, f.name)
-        if isinstance(value, float) and type(value) is not float:
-            changes[f.name] = float(value)
-    return dataclasses.replace(instance, **changes) if changes else instance
 
 
 class ControllerNode(NanoposNode):
@@ -660,10 +596,3 @@ def _as_parameters(requirements: Mapping[str, Any]) -> list[Parameter]:
         typed: Any = value if isinstance(value, (bool, int)) else float(value)  # never an int for a double
         out.append(Parameter(key, value=typed))
     return out
-
-
-def positive(description: str, unit: str, maximum: float) -> tuple[str, str, float, float]:
-    """Docs entry of a parameter that must be > 0 (the dataclass' validated() enforces > 0, the
-    descriptor's range [0, maximum] is what `nanopos param describe` shows)."""
-    return (description, unit, 0.0, float(maximum))
-

@@ -23,46 +23,16 @@ is stable. Topics: /<axis>/actuation (when no feedback node is composed), /diagn
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from nanopos_control.laws.creep_compensation import CreepCompensation, CreepCompensationParams
+from nanopos_control.laws.creep_settings import CreepCompensatorSettings as CreepCompensatorSettings
+from nanopos_control.laws.creep_settings import creep_compensator_defaults
 from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
-from nanopos_plant.models.creep import CreepParams
-from nanopos_plant.models.presets import StagePreset
 from nanopos_plant.nodes.common import params_from_values
-
-
-@dataclass(frozen=True)
-class CreepCompensatorSettings:
-    """The creep inverse as the node's parameters describe it (the stage node's names)."""
-
-    linear_gain: float  # K, m/V (2.9)
-    creep_fractions: tuple[float, ...] = (0.05,)  # k_0/k_i (C.4)
-    creep_time_constants_s: tuple[float, ...] = (1.0,)  # τ_i = d_i/k_i, s (C.4)
-
-    def law_params(self) -> CreepCompensationParams:
-        """The kernel's params; ValueError naming the field and (C.4) when they do not describe a model."""
-        fractions = tuple(float(v) for v in self.creep_fractions)
-        taus = tuple(float(v) for v in self.creep_time_constants_s)
-        if len(fractions) != len(taus):
-            raise ValueError(f"creep_fractions has {len(fractions)} elements but creep_time_constants_s "
-                             f"{len(taus)}; each creep element needs both (C.4)")
-        for name, values in (("creep_fractions", fractions), ("creep_time_constants_s", taus)):
-            for i, value in enumerate(values):
-                if not (math.isfinite(value) and value > 0):
-                    raise ValueError(f"{name}[{i}] must be > 0 (C.4), got {value}")
-        return CreepCompensationParams(float(self.linear_gain),
-                                       CreepParams.from_fractions(fractions, taus)).validated()
-
-
-def _defaults(preset: StagePreset) -> CreepCompensatorSettings:
-    return CreepCompensatorSettings(linear_gain=float(preset.model.dc_gain()))
-
 
 BINDING = LawBinding(
     law_type=CreepCompensation,
@@ -74,7 +44,7 @@ BINDING = LawBinding(
         "creep_time_constants_s": ("time constant d_i/k_i of each creep element (C.4), as the stage's", "s",
                                    1e-6, 1e6),
     },
-    defaults=_defaults,
+    defaults=creep_compensator_defaults,
     plant_preset="table_2_1",
     role="feedforward",
 )

@@ -40,8 +40,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from nanopos_control.law_ports import DisturbanceRecordingPort
 from nanopos_control.laws.hysteresis_compensation import HysteresisCompensation, HysteresisCompensationParams
-from nanopos_control.nodes.controller import ControllerNode, LawBinding, LawPort, positive
+from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
 from nanopos_msgs.msg import HysteresisState, ParameterEstimates
 from nanopos_plant.models.hysteresis import table_2_1_params
 from nanopos_plant.models.presets import StagePreset
@@ -91,28 +92,6 @@ BINDING = LawBinding(
 )
 
 
-class _RecordingPort(LawPort):
-    """The law as the loop steps it, recording d̂_u = η̂/K̂ − u_h of every sample (2.34)."""
-
-    def __init__(self, law: Any) -> None:
-        self.disturbance: list[float] = []
-        super().__init__(law)
-
-    def bind(self, law: Any) -> None:
-        super().bind(law)
-        self.step = self._step  # type: ignore[method-assign]
-
-    def _step(self, reference: Any, measurement: Any) -> float:
-        law = self.law
-        u = law.step(reference, measurement)
-        if law.params.compensate:
-            est = law.estimates()
-            self.disturbance.append((est["c"] * u + est["eta_h"]) / est["gain"] - u)  # η̂/K̂ − u (2.34)
-        else:
-            self.disturbance.append(math.nan)
-        return float(u)
-
-
 class HysteresisCompensatorNode(ControllerNode):
     """Feed-forward hysteresis compensation (see the module docstring)."""
 
@@ -121,7 +100,7 @@ class HysteresisCompensatorNode(ControllerNode):
 
     def __init__(self, node_name: str | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        self.port = _RecordingPort(self.law)
+        self.port = DisturbanceRecordingPort(self.law)
         self._hysteresis_pub = self.create_publisher(
             HysteresisState, topics.node_topic(self.axis, HYSTERESIS), topics.frame_qos())
         self._estimates_pub = self.create_publisher(
@@ -130,7 +109,7 @@ class HysteresisCompensatorNode(ControllerNode):
 
     def on_frame(self, first_sample: int, n: int) -> None:
         port = self.port
-        assert isinstance(port, _RecordingPort)
+        assert isinstance(port, DisturbanceRecordingPort)
         law: HysteresisCompensation = port.law
         est = law.estimates()
         k_end = first_sample + n - 1

@@ -1,14 +1,15 @@
 """The MRAC node's ROS-free pieces (Chapter 6; the law is nanopos_ident.laws.mrac): its parameters
-as the node names them (MracSettings -> MracParams), the initial estimate θ_p(0) (6.1) of a preset,
-the variances of the derived estimates, and the tracking-error tally of its status."""
+as the node names them (MracSettings -> MracParams), its defaults and the initial estimate θ_p(0)
+(6.1) of a preset, and the tracking-error tally of its status with the port that counts it. The
+variances of the derived estimates are `nanopos_ident.laws.regressor.derived_with_variance`."""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
-import numpy as np
-
-from nanopos_ident.laws.mrac import MracParams
+from nanopos_control.law_ports import LawPort
+from nanopos_ident.laws.mrac import MracParams, default_bounds
 from nanopos_ident.laws.projection import ParameterBounds
 from nanopos_ident.laws.regressor import theta_from_model
 from nanopos_plant.models.presets import StagePreset, get_preset, preset_names
@@ -70,6 +71,14 @@ class MracSettings:
         ).validated()
 
 
+def mrac_defaults(preset: StagePreset) -> MracSettings:
+    """The MRAC node's defaults on `preset`: θ_p(0) (6.1) and the default projection box around it (D.5)."""
+    theta0 = initial_theta(preset)
+    box = default_bounds(theta0)
+    return MracSettings(theta0=theta0, bounds_lower=tuple(float(v) for v in box.lower),  # type: ignore[arg-type]
+                        bounds_upper=tuple(float(v) for v in box.upper))  # type: ignore[arg-type]
+
+
 def initial_theta(preset: StagePreset) -> tuple[float, float, float]:
     """θ_p(0) (6.1): the first mode of the preset, of its no-payload twin for a `*_payload` preset (§6.5.2)."""
     name = preset.name
@@ -80,19 +89,6 @@ def initial_theta(preset: StagePreset) -> tuple[float, float, float]:
     mode = preset.model.modes[0]
     b0, a1, a0 = (float(v) for v in theta_from_model(mode.gain, mode.damping, mode.natural_frequency))
     return b0, a1, a0
-
-
-def derived_variances(theta: np.ndarray, variances: np.ndarray) -> tuple[float, float, float]:
-    """First-order propagation of var(b0, a1, a0) (no cross terms) to f0 = √a0/2π, ζ = a1/(2√a0), b0/a0."""
-    b0, a1, a0 = (float(v) for v in theta)
-    vb, va1, va0 = (float(v) for v in variances)
-    if not a0 > 0:
-        return math.nan, math.nan, math.nan
-    w0 = math.sqrt(a0)
-    df0 = 1.0 / (4.0 * math.pi * w0)  # ∂f0/∂a0
-    dz_a1, dz_a0 = 1.0 / (2.0 * w0), -a1 / (4.0 * a0 * w0)  # ∂ζ/∂a1, ∂ζ/∂a0
-    dk_b0, dk_a0 = 1.0 / a0, -b0 / a0**2  # ∂(b0/a0)/∂b0, ∂/∂a0
-    return df0**2 * va0, dz_a1**2 * va1 + dz_a0**2 * va0, dk_b0**2 * vb + dk_a0**2 * va0
 
 
 @dataclass
@@ -110,3 +106,30 @@ class TrackingTally:
         out = (rms, self.samples, self.nonfinite)
         self.sum_sq, self.samples, self.nonfinite = 0.0, 0, 0
         return out
+
+
+class TrackingPort(LawPort):
+    """The law's port, counting the tracking error of every sample it steps (the MRAC status)."""
+
+    def __init__(self, law: Any, tally: TrackingTally) -> None:
+        self.tally = tally
+        super().__init__(law)
+
+    def bind(self, law: Any) -> None:
+        super().bind(law)
+        inner, tally = law.step, self.tally
+
+        def step(reference: Any, measurement: Any) -> float:
+            u = inner(reference, measurement)
+            r = reference.position
+            e = r - measurement.displacement
+            if math.isfinite(e):
+                tally.sum_sq += e * e
+                if abs(r) > tally.reference_max_m:
+                    tally.reference_max_m = abs(r)
+            else:
+                tally.nonfinite += 1
+            tally.samples += 1
+            return float(u)
+
+        self.step = step

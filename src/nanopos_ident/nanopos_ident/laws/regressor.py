@@ -48,6 +48,37 @@ def derived_parameters(theta: ArrayLike) -> dict[str, float]:
     return {"f0_hz": math.nan, "damping": math.nan, "dc_gain": math.nan}
 
 
+def derived_with_variance(theta: ArrayLike, covariance: ArrayLike) -> tuple[list[float], list[float]]:
+    """(values, variances) of (b₀, a₁, a₀, f₀, ζ, b₀/a₀) with first-order propagation of the θ covariance.
+
+    `covariance` is the 3×3 covariance of θ or its diagonal (cross terms then taken as 0). The one
+    propagation of the suite: the identifier node, the MRAC node (the diagonal of its estimator) and
+    `nanopos ident` publish these variances."""
+    b0, a1, a0 = (float(v) for v in np.asarray(theta, dtype=float).reshape(3))
+    cov = np.asarray(covariance, dtype=float)
+    cov = np.diag(cov.reshape(3)) if cov.ndim == 1 else cov.reshape(3, 3)
+    values = [b0, a1, a0]
+    variances = [float(cov[0, 0]), float(cov[1, 1]), float(cov[2, 2])]
+    if not a0 > 0:
+        return values + [math.nan] * 3, variances + [math.nan] * 3
+    w0 = math.sqrt(a0)
+    f0, zeta, dc = w0 / (2 * math.pi), a1 / (2 * w0), b0 / a0  # f₀, ζ, b₀/a₀ of (5.1)
+    jac = np.array([
+        [0.0, 0.0, 1.0 / (4 * math.pi * w0)],  # ∂f₀/∂θ
+        [0.0, 1.0 / (2 * w0), -a1 / (4 * a0 * w0)],  # ∂ζ/∂θ
+        [1.0 / a0, 0.0, -b0 / a0**2],  # ∂(b₀/a₀)/∂θ
+    ])
+    with np.errstate(invalid="ignore", over="ignore"):
+        # 0·inf (a variance the law leaves undefined) must not poison the derived value that does not
+        # depend on it: only the entries with a non-zero Jacobian enter.
+        derived_var = []
+        for row in jac:
+            used = np.flatnonzero(row)
+            sub = cov[np.ix_(used, used)]
+            derived_var.append(float(row[used] @ sub @ row[used]))
+    return values + [f0, zeta, dc], variances + derived_var
+
+
 @dataclass(frozen=True)
 class ParameterEstimate:
     """θ = (b₀ [m s⁻² V⁻¹], a₁ [s⁻¹], a₀ [s⁻²]) of (5.1), covariance diagonal, derived values."""

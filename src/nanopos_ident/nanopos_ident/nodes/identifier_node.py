@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from nanopos_ident.nodes.frame_identifier import (
+from nanopos_ident.frame_identifier import (
     ESTIMATE_NAMES,
     ESTIMATE_UNITS,
     EXCITATIONS,
@@ -76,6 +76,7 @@ from nanopos_ident.nodes.frame_identifier import (
     FrameIdentifier,
     IdentifierConfig,
 )
+from nanopos_ident.frame_identifier import config_from_values as config_from_values
 from nanopos_ident.offline import (
     METHODS,
     QUALITY_MAX_DRIFT,
@@ -92,7 +93,6 @@ from nanopos_plant.nodes.common import (
     STATUS_WARN,
     NanoposNode,
     ParameterSpec,
-    params_from_values,
     run_node,
     specs_from_dataclass,
 )
@@ -150,12 +150,6 @@ def identifier_specs() -> list[ParameterSpec]:
             spec = replace(spec, default=[float(v) for v in spec.default])
         specs.append(replace(spec, choices=CHOICES.get(spec.name, ())))
     return specs
-
-
-def config_from_values(values: Mapping[str, Any]) -> IdentifierConfig:
-    """IdentifierConfig from parameter values (ValueError naming the field)."""
-    config: IdentifierConfig = params_from_values(IdentifierConfig, values)
-    return config
 
 
 def _msg_array(values: Any) -> array.array:

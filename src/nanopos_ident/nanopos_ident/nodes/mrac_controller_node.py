@@ -53,18 +53,12 @@ from typing import Any
 
 import numpy as np
 
-from nanopos_control.nodes.controller import ControllerNode, LawBinding, LawPort, positive
-from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl, MracParams, MracStatus, default_bounds
-from nanopos_ident.laws.mrac_settings import (
-    THETA_UNITS,
-    MracSettings,
-    TrackingTally,
-    derived_variances,
-    initial_theta,
-)
-from nanopos_ident.laws.regressor import derived_parameters
+from nanopos_control.nodes.controller import ControllerNode, LawBinding, positive
+from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl, MracParams, MracStatus
+from nanopos_ident.laws.mrac_settings import THETA_UNITS, MracSettings, TrackingTally, mrac_defaults
+from nanopos_ident.laws.mrac_settings import TrackingPort as TrackingPort
+from nanopos_ident.laws.regressor import derived_parameters, derived_with_variance
 from nanopos_msgs.msg import ParameterEstimates
-from nanopos_plant.models.presets import StagePreset
 from nanopos_plant.nodes import frames, topics
 from nanopos_plant.nodes.common import STATUS_ERROR, STATUS_OK, STATUS_WARN, params_from_values
 
@@ -73,13 +67,6 @@ ESTIMATE_NAMES = ("b0", "a1", "a0", "f0_hz", "zeta", "dc_gain")
 ESTIMATE_UNITS = ("m/(s^2 V)", "1/s", "1/s^2", "Hz", "-", "m/V")
 _LEVELS = {"ok": (STATUS_OK, ParameterEstimates.STATUS_OK), "warn": (STATUS_WARN, ParameterEstimates.STATUS_WARN),
            "error": (STATUS_ERROR, ParameterEstimates.STATUS_ERROR)}
-
-
-def _defaults(preset: StagePreset) -> MracSettings:
-    theta0 = initial_theta(preset)
-    box = default_bounds(theta0)
-    return MracSettings(theta0=theta0, bounds_lower=tuple(float(v) for v in box.lower),  # type: ignore[arg-type]
-                        bounds_upper=tuple(float(v) for v in box.upper))  # type: ignore[arg-type]
 
 
 BINDING = LawBinding(
@@ -106,36 +93,9 @@ BINDING = LawBinding(
         "command_limit_v": positive("|u| beyond this means the loop diverged: restart from theta0", "V", 1e6),
         "max_estimate_rate": ("relative change rate of theta_p counted as divergence; 0 = off", "1/s", 0.0, 1e9),
     },
-    defaults=_defaults,
+    defaults=mrac_defaults,
     plant_preset="table_6_1_payload",
 )
-
-
-class TrackingPort(LawPort):
-    """The law's port, counting the tracking error of every sample it steps (the MRAC status)."""
-
-    def __init__(self, law: Any, tally: TrackingTally) -> None:
-        self.tally = tally
-        super().__init__(law)
-
-    def bind(self, law: Any) -> None:
-        super().bind(law)
-        inner, tally = law.step, self.tally
-
-        def step(reference: Any, measurement: Any) -> float:
-            u = inner(reference, measurement)
-            r = reference.position
-            e = r - measurement.displacement
-            if math.isfinite(e):
-                tally.sum_sq += e * e
-                if abs(r) > tally.reference_max_m:
-                    tally.reference_max_m = abs(r)
-            else:
-                tally.nonfinite += 1
-            tally.samples += 1
-            return float(u)
-
-        self.step = step
 
 
 class MracControllerNode(ControllerNode):
@@ -181,7 +141,7 @@ class MracControllerNode(ControllerNode):
             var = np.full(3, math.nan)
         derived = derived_parameters(theta)
         values = [*theta.tolist(), derived["f0_hz"], derived["damping"], derived["dc_gain"]]
-        covariance = [*var.tolist(), *derived_variances(theta, var)]
+        covariance = [*var.tolist(), *derived_with_variance(theta, var)[1][3:]]
         level, msg_level = _LEVELS[status.level]
         k_end = first_sample + n - 1
         mode = "adaptive" if law.params.adaptive else "fixed-parameter MRC"

@@ -14,13 +14,9 @@
 """
 from __future__ import annotations
 
-import dataclasses
-import math
 import sys
 import threading
-import typing
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import rclpy
@@ -39,6 +35,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from nanopos_plant.nodes import startup
+from nanopos_plant.parameter_spec import (  # re-exported: the ROS-free part of the parameter conventions
+    DEFAULT_MAX_LENGTH,
+    YAML_BOOL_WORDS,
+    ParameterSpec,
+    check_value,
+    params_from_values,
+    specs_from_dataclass,
+)
+
+__all__ = [
+    "DEFAULT_MAX_LENGTH", "STATUS_ERROR", "STATUS_OK", "STATUS_WARN", "YAML_BOOL_WORDS", "NanoposNode",
+    "ParameterSpec", "check_value", "parameter_descriptor", "params_from_values", "run_node", "run_node_loop",
+    "specs_from_dataclass",
+]
 
 STATUS_OK = 0
 STATUS_WARN = 1
@@ -47,92 +57,32 @@ _LEVEL_BYTES = {STATUS_OK: DiagnosticStatus.OK, STATUS_WARN: DiagnosticStatus.WA
                 STATUS_ERROR: DiagnosticStatus.ERROR}
 
 
-DEFAULT_MAX_LENGTH = 256  # array parameters without their own limit (bounds memory and per-frame work)
-# YAML 1.1 (rcl's parser of --params-file and `-p NAME:=VALUE`) reads these unquoted words as booleans
-YAML_BOOL_WORDS = ("y", "Y", "yes", "Yes", "YES", "n", "N", "no", "No", "NO", "true", "True", "TRUE",
-                   "false", "False", "FALSE", "on", "On", "ON", "off", "Off", "OFF")
-
-
-@dataclass(frozen=True)
-class ParameterSpec:
-    """How one ROS parameter is declared: name, default, and what a user needs to know.
-
-    For an array parameter `minimum`/`maximum` bound every element and `min_length`/`max_length`
-    its length (`max_length` None: DEFAULT_MAX_LENGTH); the descriptor carries the element range
-    (floating_point_range / integer_range) and the length in `additional_constraints`. A double,
-    or a double element, must be finite unless `allow_nonfinite`. `true_text`: the text a string
-    parameter takes when rcl hands it a YAML boolean true (an unquoted `y` in `-p axis:=y` or a
-    params file is read as true by YAML 1.1); empty: such a value is refused, naming the quoting.
-    """
-
-    name: str
-    default: Any
-    description: str
-    unit: str = ""
-    minimum: float | None = None
-    maximum: float | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = ()
-    min_length: int = 1
-    max_length: int | None = None
-    allow_nonfinite: bool = False
-    true_text: str = ""
-    or_stage_file: bool = False  # with choices: a stage YAML file path (.yaml/.yml) is accepted too
-
-    @property
-    def is_array(self) -> bool:
-        return isinstance(self.default, (list, tuple))
-
-    @property
-    def length_limits(self) -> tuple[int, int]:
-        """(min, max) length of an array parameter."""
-        return self.min_length, self.max_length if self.max_length is not None else DEFAULT_MAX_LENGTH
-
-    def _constraints(self) -> str:
-        parts = [f"unit: {self.unit}"] if self.unit else []
-        if self.is_array:
-            low, high = self.length_limits
-            parts.append(f"length: {low}" if low == high else f"length: {low}..{high}")
-            if self.minimum is not None or self.maximum is not None:
-                parts.append(f"elements: {_bound(self.minimum, '-inf')}..{_bound(self.maximum, 'inf')}")
-        if self.choices:
-            parts.append(f"one of: {', '.join(self.choices)}")
-        if self.or_stage_file:
-            parts.append("or the path of a stage YAML file (.yaml/.yml)")
-        return "; ".join(parts)
-
-    def descriptor(self) -> ParameterDescriptor:
-        text = self.description + (f" [{self.unit}]" if self.unit else "")
-        if self.choices:
-            text += f" (one of: {', '.join(self.choices)}{', or a stage YAML file' if self.or_stage_file else ''})"
-        descriptor = ParameterDescriptor(
-            name=self.name, description=text, read_only=self.read_only,
-            additional_constraints=self._constraints(),
-        )
-        ranged = self.minimum is not None and self.maximum is not None
-        if isinstance(self.default, bool):
-            descriptor.type = ParameterType.PARAMETER_BOOL
-        elif isinstance(self.default, int):
-            descriptor.type = ParameterType.PARAMETER_INTEGER
-        elif isinstance(self.default, float):
-            descriptor.type = ParameterType.PARAMETER_DOUBLE
-        elif isinstance(self.default, str):
-            descriptor.type = ParameterType.PARAMETER_STRING
-        elif self.is_array:
-            descriptor.type = _array_type(self.default)
-        # rcl_interfaces: the ranges apply to integer / double parameters and to the elements of
-        # integer / double arrays (rclcpp checks both; rclpy only scalars, check_value the rest)
-        if ranged and descriptor.type in (ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_INTEGER_ARRAY):
-            descriptor.integer_range = [IntegerRange(
-                from_value=int(self.minimum), to_value=int(self.maximum), step=1)]  # type: ignore[arg-type]
-        elif ranged and descriptor.type in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_DOUBLE_ARRAY):
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(self.minimum), to_value=float(self.maximum), step=0.0)]  # type: ignore[arg-type]
-        return descriptor
-
-
-def _bound(value: float | None, missing: str) -> str:
-    return missing if value is None else f"{value:g}"
+def parameter_descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The rcl_interfaces descriptor of `spec` (type, description, read-only, ranges, constraints)."""
+    descriptor = ParameterDescriptor(
+        name=spec.name, description=spec.description_text(), read_only=spec.read_only,
+        additional_constraints=spec.constraints_text(),
+    )
+    ranged = spec.minimum is not None and spec.maximum is not None
+    if isinstance(spec.default, bool):
+        descriptor.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(spec.default, int):
+        descriptor.type = ParameterType.PARAMETER_INTEGER
+    elif isinstance(spec.default, float):
+        descriptor.type = ParameterType.PARAMETER_DOUBLE
+    elif isinstance(spec.default, str):
+        descriptor.type = ParameterType.PARAMETER_STRING
+    elif spec.is_array:
+        descriptor.type = _array_type(spec.default)
+    # rcl_interfaces: the ranges apply to integer / double parameters and to the elements of
+    # integer / double arrays (rclcpp checks both; rclpy only scalars, check_value the rest)
+    if ranged and descriptor.type in (ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_INTEGER_ARRAY):
+        descriptor.integer_range = [IntegerRange(
+            from_value=int(spec.minimum), to_value=int(spec.maximum), step=1)]  # type: ignore[arg-type]
+    elif ranged and descriptor.type in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_DOUBLE_ARRAY):
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float(spec.minimum), to_value=float(spec.maximum), step=0.0)]  # type: ignore[arg-type]
+    return descriptor
 
 
 def _array_type(values: Sequence[Any]) -> int:
@@ -144,98 +94,6 @@ def _array_type(values: Sequence[Any]) -> int:
         return ParameterType.PARAMETER_INTEGER_ARRAY
     return ParameterType.PARAMETER_DOUBLE_ARRAY
 
-
-def _fixed_length(annotation: Any) -> int | None:
-    """n for a field annotated tuple[X, X, ...] of n elements (e.g. theta0: tuple[float, float, float]);
-    None for tuple[X, ...] or anything else."""
-    if isinstance(annotation, str):
-        text = annotation.replace(" ", "")
-        if not text.startswith(("tuple[", "Tuple[")) or "..." in text:
-            return None
-        return text.count(",") + 1
-    if typing.get_origin(annotation) is tuple:
-        args = typing.get_args(annotation)
-        return None if (not args or Ellipsis in args) else len(args)
-    return None
-
-
-def specs_from_dataclass(
-    params_type: type, docs: Mapping[str, tuple[Any, ...]],
-    defaults: Any = None, read_only: Iterable[str] = (), prefix: str = "",
-) -> list[ParameterSpec]:
-    """Parameter specs from a kernel's frozen params dataclass.
-
-    `docs` maps each field to (description, unit, minimum, maximum[, max_length]); `defaults` is
-    an instance whose values become the defaults (e.g. the thesis' tuning). Every field must be
-    documented. For a tuple field the minimum/maximum bound its elements; a field annotated with a
-    fixed number of elements (tuple[float, float, float]) gets exactly that length, one annotated
-    tuple[float, ...] 1..max_length elements (default DEFAULT_MAX_LENGTH).
-    """
-    instance = defaults if defaults is not None else params_type()
-    specs = []
-    read_only = set(read_only)
-    try:
-        hints: dict[str, Any] = typing.get_type_hints(params_type)
-    except Exception:  # an unresolvable forward reference: fall back to the annotation text
-        hints = {}
-    for f in dataclasses.fields(params_type):
-        if f.name not in docs:
-            raise ValueError(f"{params_type.__name__}.{f.name} has no parameter documentation")
-        description, unit, minimum, maximum, *extra = docs[f.name]
-        value = getattr(instance, f.name)
-        lengths: dict[str, int] = {}
-        if isinstance(value, (tuple, list)):
-            value = list(value)
-            fixed = _fixed_length(hints.get(f.name, f.type))
-            if fixed is not None:
-                lengths = {"min_length": fixed, "max_length": fixed}
-            elif extra:
-                lengths = {"max_length": int(extra[0])}
-        specs.append(ParameterSpec(prefix + f.name, value, description, unit, minimum, maximum,
-                                   f.name in read_only, **lengths))  # type: ignore[arg-type]
-    return specs
-
-
-def params_from_values(params_type: type, values: Mapping[str, Any], prefix: str = "") -> Any:
-    """Build (and validate, when the dataclass has `validated()`) params from parameter values."""
-    kwargs = {}
-    for f in dataclasses.fields(params_type):
-        value = values[prefix + f.name]
-        if isinstance(value, list):
-            value = tuple(value)
-        kwargs[f.name] = value
-    params = params_type(**kwargs)
-    validated = getattr(params, "validated", None)
-    return validated() if callable(validated) else params
-
-
-def _check_number(spec: ParameterSpec, value: Any, where: str) -> None:
-    if isinstance(value, float) and not math.isfinite(value) and not spec.allow_nonfinite:
-        raise ValueError(f"{where} must be finite, got {value}")
-    if spec.minimum is not None and value < spec.minimum:
-        raise ValueError(f"{where} = {value} is below its minimum {spec.minimum:g} {spec.unit}".rstrip())
-    if spec.maximum is not None and value > spec.maximum:
-        raise ValueError(f"{where} = {value} is above its maximum {spec.maximum:g} {spec.unit}".rstrip())
-
-
-def check_value(spec: ParameterSpec, value: Any) -> None:
-    """Raise ValueError naming the reason if `value` is outside what `spec` declares: range, finite,
-    choices, and for arrays the length and every element (rclpy itself checks only scalar ranges)."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        _check_number(spec, value, spec.name)
-    if spec.choices and value not in spec.choices and not (
-            spec.or_stage_file and isinstance(value, str) and value.endswith((".yaml", ".yml"))):
-        alternative = " or a stage YAML file (.yaml/.yml)" if spec.or_stage_file else ""
-        raise ValueError(f"{spec.name} must be one of {', '.join(spec.choices)}{alternative}, got {value!r}")
-    if spec.is_array:
-        values = list(value) if isinstance(value, (list, tuple)) or hasattr(value, "__len__") else [value]
-        low, high = spec.length_limits
-        if not low <= len(values) <= high:
-            wanted = f"{low}" if low == high else f"{low} to {high}"
-            raise ValueError(f"{spec.name} needs {wanted} elements, got {len(values)}")
-        for index, element in enumerate(values):
-            if isinstance(element, (int, float)) and not isinstance(element, bool):
-                _check_number(spec, element, f"{spec.name}[{index}]")
 
 
 
@@ -279,7 +137,7 @@ class NanoposNode(Node):
             if spec.name in self._specs:
                 raise ValueError(f"parameter {spec.name} is declared twice")
             self._coerce_override(spec)
-            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            self.declare_parameter(spec.name, spec.default, parameter_descriptor(spec))
             self._specs[spec.name] = spec
             check_value(spec, _python_value(self.get_parameter(spec.name).value))
         self._in_force = self.parameter_values()

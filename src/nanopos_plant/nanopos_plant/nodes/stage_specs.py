@@ -17,7 +17,7 @@ from nanopos_plant.models.presets import (
 )
 from nanopos_plant.models.signal_chain import FilterConfig
 from nanopos_plant.models.stage_file import StageDefinition
-from nanopos_plant.nodes.common import ParameterSpec
+from nanopos_plant.parameter_spec import ParameterSpec
 from nanopos_plant.stage_events import EVENTS
 from nanopos_plant.stage_parameters import FILE_HYSTERESIS
 

@@ -147,7 +147,7 @@ def load_record(bag: str, axis: str, input_point: str) -> tuple[dict[str, Any], 
 def result_document(args: argparse.Namespace, record: dict[str, Any], result: Any,
                     notes: list[str]) -> dict[str, Any]:
     """The documented `nanopos ident --json` schema (module docstring)."""
-    from nanopos_ident.nodes.frame_identifier import derived_with_variance
+    from nanopos_ident.laws.regressor import derived_with_variance
 
     final = result.final
     values, variances = derived_with_variance(final.theta, final.covariance_diag)

@@ -1,4 +1,5 @@
-"""Frame-wise identification of (5.1): the ROS-free core of the `identifier` node.
+"""Frame-wise identification of (5.1): the ROS-free core of the `identifier` node (its parameters:
+`IdentifierConfig`, `config_from_values`).
 
 `FrameIdentifier.process(first_sample, u, y)` runs one frame of samples through the same
 kernels as `nanopos_ident.offline.identify` — the pre-filters of fig. 5.4 (`RegressorFilter`,
@@ -23,7 +24,7 @@ otherwise (integral adaptive law).
 """
 from __future__ import annotations
 
-import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -41,6 +42,7 @@ from nanopos_ident.laws.regressor import (
     EstimateTrace,
     RecursiveEstimator,
     RegressorFilter,
+    derived_with_variance,
     gain_matrix_to_si,
     theta_to_si,
 )
@@ -57,6 +59,7 @@ from nanopos_ident.offline import (
     THESIS_THETA0_UM,
     default_ial_params,
 )
+from nanopos_plant.parameter_spec import params_from_values
 
 INPUT_POINTS = ("actuator", "command")
 EXCITATIONS = ("triangle", "prbs", "custom")
@@ -225,6 +228,12 @@ class IdentifierCounters:
         return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
+def config_from_values(values: Mapping[str, Any]) -> IdentifierConfig:
+    """IdentifierConfig from the identifier node's parameter values (ValueError naming the field)."""
+    config: IdentifierConfig = params_from_values(IdentifierConfig, values)
+    return config
+
+
 @dataclass(frozen=True)
 class FrameEstimate:
     """The estimates after one frame (what the node publishes)."""
@@ -237,35 +246,6 @@ class FrameEstimate:
     message: str
     law_status: EstimatorStatus
     notes: list[str] = field(default_factory=list)
-
-
-def derived_with_variance(theta: ArrayLike, covariance: ArrayLike) -> tuple[list[float], list[float]]:
-    """(values, variances) of (b₀, a₁, a₀, f₀, ζ, b₀/a₀) with first-order propagation of the θ covariance.
-
-    `covariance` is the 3×3 covariance of θ or its diagonal (cross terms then taken as 0)."""
-    b0, a1, a0 = (float(v) for v in np.asarray(theta, dtype=float).reshape(3))
-    cov = np.asarray(covariance, dtype=float)
-    cov = np.diag(cov.reshape(3)) if cov.ndim == 1 else cov.reshape(3, 3)
-    values = [b0, a1, a0]
-    variances = [float(cov[0, 0]), float(cov[1, 1]), float(cov[2, 2])]
-    if not a0 > 0:
-        return values + [math.nan] * 3, variances + [math.nan] * 3
-    w0 = math.sqrt(a0)
-    f0, zeta, dc = w0 / (2 * math.pi), a1 / (2 * w0), b0 / a0  # f₀, ζ, b₀/a₀ of (5.1)
-    jac = np.array([
-        [0.0, 0.0, 1.0 / (4 * math.pi * w0)],  # ∂f₀/∂θ
-        [0.0, 1.0 / (2 * w0), -a1 / (4 * a0 * w0)],  # ∂ζ/∂θ
-        [1.0 / a0, 0.0, -b0 / a0**2],  # ∂(b₀/a₀)/∂θ
-    ])
-    with np.errstate(invalid="ignore", over="ignore"):
-        # 0·inf (a variance the law leaves undefined) must not poison the derived value that does not
-        # depend on it: only the entries with a non-zero Jacobian enter.
-        derived_var = []
-        for row in jac:
-            used = np.flatnonzero(row)
-            sub = cov[np.ix_(used, used)]
-            derived_var.append(float(row[used] @ sub @ row[used]))
-    return values + [f0, zeta, dc], variances + derived_var
 
 
 class FrameIdentifier:

@@ -1,0 +1,48 @@
+"""The law as the loop steps it, without ROS (issue 22 item 3).
+
+`LawPort` binds `step`/`reset` to the current law object (a parameter change rebinds it at a frame
+boundary); `nanopos_plant.loop.ClosedLoop` (composed) and the controller node's lockstep
+(distributed) both step a port. `DisturbanceRecordingPort` is the hysteresis compensator's port:
+it also records the compensator's estimate of the input disturbance d̂_u of every sample (2.34).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+
+class LawPort:
+    """The law as the loop kernel sees it: `step`/`reset` bound to the current law object."""
+
+    def __init__(self, law: Any) -> None:
+        self.bind(law)
+
+    def bind(self, law: Any) -> None:
+        self.law = law
+        self.step = law.step
+        self.reset = law.reset
+        self.sample_rate_hz = float(law.sample_rate_hz)
+        self.measurement_channels = tuple(getattr(law, "measurement_channels", ("displacement",)))
+
+
+class DisturbanceRecordingPort(LawPort):
+    """A `HysteresisCompensation` law as the loop steps it, recording d̂_u = η̂/K̂ − u_h of every
+    sample (2.34) in `disturbance` (NaN while `compensate` is off: the observer does not run)."""
+
+    def __init__(self, law: Any) -> None:
+        self.disturbance: list[float] = []
+        super().__init__(law)
+
+    def bind(self, law: Any) -> None:
+        super().bind(law)
+        self.step = self.step_recording
+
+    def step_recording(self, reference: Any, measurement: Any) -> float:
+        law = self.law
+        u = law.step(reference, measurement)
+        if law.params.compensate:
+            est = law.estimates()
+            self.disturbance.append((est["c"] * u + est["eta_h"]) / est["gain"] - u)  # η̂/K̂ − u (2.34)
+        else:
+            self.disturbance.append(math.nan)
+        return float(u)
