@@ -190,14 +190,11 @@ def _mrac_scheme() -> ExportScheme:
     from nanopos_ident.laws.mrac_settings import MracSettings
 
     def defaults(preset: StagePreset) -> dict[str, Any]:
-        # the mrac_controller node's defaults (nodes/mrac_controller_node.py _defaults, which imports rclpy):
-        # θ_p(0) from the preset (its no-payload twin), the projection box default_bounds(θ_p(0))
-        from nanopos_ident.laws.mrac import default_bounds
-        from nanopos_ident.laws.mrac_settings import initial_theta
+        # the mrac_controller node's defaults (mrac_settings.mrac_defaults, ROS-free): θ_p(0) from the
+        # preset (its no-payload twin), the projection box default_bounds(θ_p(0))
+        from nanopos_ident.laws.mrac_settings import mrac_defaults
 
-        theta0 = initial_theta(preset)
-        box = default_bounds(theta0)
-        return dataclasses.asdict(MracSettings(theta0=theta0, bounds_lower=box.lower, bounds_upper=box.upper))
+        return dataclasses.asdict(mrac_defaults(preset))
 
     return ExportScheme("mrac", "Indirect model reference adaptive control", "ch. 6, (E.1)-(E.6), (D.5)-(D.6)",
                         ModelReferenceAdaptiveControl, MracSettings, lambda preset: {}, defaults,
