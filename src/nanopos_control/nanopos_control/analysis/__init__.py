@@ -10,8 +10,11 @@ Typical use (notebook or node)::
     loop = close_loop(law, "table_3_1")          # ClosedLoopLTI: .T .E .D .N() .S_I .S_O .poles()
     ok, worst = check_closed_loop(law, "table_3_1")
 
-A plant is a `LoopPlant` (generalised plant: inputs u, d_u, n_<channel>; outputs w and the
-measured channels), a preset name or a `StagePreset`; the law's `stage_requirements()` are
+A plant is a preset name, a `StagePreset`, a stage YAML file, a python-control
+TransferFunction/StateSpace (u in V → displacement in m; other units through
+`lti_plant(sys, input_unit=..., output_unit=...)`), a python-control plant file or `module:attribute`,
+or a `LoopPlant` (generalised plant: inputs u, d_u, n_<channel>; outputs w and the measured channels):
+`resolve_plant` is the one conversion (see `analysis.plants`). The law's `stage_requirements()` are
 applied to the stage before closing the loop. Any law with `controller_lti()` and
 `measurement_channels` works (chapter-3 laws, MRC, PI/PI² linear parts).
 """
@@ -22,7 +25,6 @@ from nanopos_control.analysis.closed_loop import (
     ClosedLoopLTI,
     LoopPlant,
     close_loop,
-    lti_plant,
     noise_input,
     resolve_plant,
 )
@@ -44,6 +46,7 @@ from nanopos_control.analysis.measures import (
     robust_stability_gamma,
     uncertainty_weight,
 )
+from nanopos_control.analysis.plants import lti_plant, modal_preset, plant_source
 from nanopos_control.analysis.stage import default_channels, loop_plant
 
 __all__ = [
@@ -70,6 +73,8 @@ __all__ = [
     "loop_measures",
     "loop_plant",
     "margins",
+    "modal_preset",
+    "plant_source",
     "noise_input",
     "resolve_plant",
     "robust_stability_gamma",

@@ -59,6 +59,8 @@ class LoopPlant:
     requirements: Mapping[str, Any] = field(default_factory=dict)
     rebuild: Callable[[Mapping[str, Any]], LoopPlant] | None = field(default=None, compare=False)
     sample_rate_hz: float | None = None  # the preset's loop rate; sets the default frequency grid
+    # G(s), V → m, of a python-control plant (`plants.lti_plant`): its modes place a scheme's search bounds
+    structure: control.StateSpace | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         labels = list(self.system.input_labels)
@@ -104,6 +106,7 @@ class LoopPlant:
         requirements: Mapping[str, Any] | None = None,
         rebuild: Callable[[Mapping[str, Any]], LoopPlant] | None = None,
         sample_rate_hz: float | None = None,
+        structure: control.StateSpace | None = None,
     ) -> LoopPlant:
         """Compose a LoopPlant from SISO blocks of fig. 3.3.
 
@@ -144,6 +147,7 @@ class LoopPlant:
             requirements=dict(requirements or {}),
             rebuild=rebuild,
             sample_rate_hz=sample_rate_hz,
+            structure=structure,
         )
 
 
@@ -253,48 +257,33 @@ def _law_lti(law: Any) -> tuple[control.StateSpace, tuple[str, ...]]:
     return control.ss(k, inputs=["r", *channels], outputs=[CONTROL_INPUT], name="law"), channels
 
 
-def lti_plant(system: control.TransferFunction | control.StateSpace, *, sample_rate_hz: float | None = None,
-              name: str = "") -> LoopPlant:
-    """A LoopPlant from a python-control system: SISO, continuous, strictly proper, from the
-    actuator voltage u (V, what a law outputs) to the displacement (m). The law reads it as the
-    `displacement` channel (ideal sensor, W_a = 1) with the sensor noise n_displacement (m) added;
-    the input disturbance d_u (V) adds to u. `sample_rate_hz` is the loop rate laws run at (Hz),
-    which also sets the default frequency grid (fs/2); None when unknown."""
-    sys_ = control.ss(system)
-    if sys_.ninputs != 1 or sys_.noutputs != 1:
-        raise ValueError(f"a python-control plant must be SISO (u in V -> displacement in m), got "
-                         f"{sys_.ninputs} inputs and {sys_.noutputs} outputs")
-    if not sys_.isctime():
-        raise ValueError("a python-control plant must be continuous-time (the law is discretised at the loop rate)")
-    if np.any(np.asarray(sys_.D) != 0):
-        raise ValueError("a python-control plant must be strictly proper (D = 0): the ADC samples a filtered signal")
-    one = control.ss([], [], [], [[1.0]])
-    return LoopPlant.from_blocks(actuation=one, physical={TRUE_DISPLACEMENT: sys_},
-                                 sensors={"displacement": (TRUE_DISPLACEMENT, one)},
-                                 name=name or "python-control plant", sample_rate_hz=sample_rate_hz)
-
-
 def resolve_plant(plant: Any, law: Any | None = None) -> LoopPlant:
-    """A LoopPlant for `plant` (a LoopPlant, a preset name, a stage YAML file, a StagePreset, or a
-    python-control TransferFunction/StateSpace from u in V to displacement in m, see `lti_plant`),
-    with the law's `stage_requirements()` applied (e.g. the DI filter cut-off)."""
-    if isinstance(plant, (control.TransferFunction, control.StateSpace)):
-        plant = lti_plant(plant)
-    elif not isinstance(plant, LoopPlant):
+    """The LoopPlant of `plant` in any of its forms (`nanopos_control.analysis.plants`: a preset name,
+    a StagePreset, a stage YAML file, a python-control TransferFunction/StateSpace read as u in V →
+    displacement in m (state other units with `plants.lti_plant`), a python-control plant file,
+    `module:attribute`, or a LoopPlant), with the law's `stage_requirements()` applied (e.g. the DI
+    filter cut-off). The one conversion every analysis and tuning entry point uses."""
+    from nanopos_control.analysis.plants import plant_source
+
+    source = plant_source(plant)
+    if not isinstance(source, LoopPlant):
         from nanopos_control.analysis.stage import loop_plant
 
-        plant = loop_plant(plant)
+        source = loop_plant(source)
     if law is not None:
         requirements = law.stage_requirements() if hasattr(law, "stage_requirements") else {}
         if requirements:
-            plant = plant.with_requirements(requirements)
-    return plant
+            source = source.with_requirements(requirements)
+    return source
 
 
 def close_loop(law: Any, plant: Any) -> ClosedLoopLTI:
     """Close `law` (anything with `controller_lti()` and `measurement_channels`) around `plant`.
 
-    `plant` is a LoopPlant, a preset name (e.g. "table_3_1") or a StagePreset; the law's stage
+    `law`: a law object of the documented protocol — `controller_lti()` (python-control, inputs
+    [r (m), *measurement_channels (SI)], output u (V)), `measurement_channels` (StageSample field
+    names), optionally `stage_requirements()`. `plant`: any form `resolve_plant` takes (preset name,
+    StagePreset, stage file, python-control system V → m or plant file, LoopPlant); the law's stage
     requirements are applied first. Raises ValueError if the law reads a channel the plant
     does not provide.
     """

@@ -68,9 +68,11 @@ MIN_COHERENCE = 0.8  # measured T and S are drawn where the coherence of r and y
 def loop_figure(law: Any, plant: Any, measures: LoopMeasures | None = None, *, title: str | None = None,
                 frequencies_hz: np.ndarray | None = None,
                 measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None) -> Figure:
-    """The figure of `law` closed around `plant` (a LoopPlant, preset name or stage file); the
-    measures are computed when not given. `measured` = (frequency Hz, T, S, coherence) estimated from
-    a run's data adds |T| and |S| (= E) as dots where the coherence is at least MIN_COHERENCE."""
+    """The figure of `law` (a law object of the protocol of `close_loop`, or a ClosedLoopLTI) closed
+    around `plant` (any form of `closed_loop.resolve_plant`: preset name, StagePreset, stage file,
+    python-control system V → m or plant file, LoopPlant); the measures are computed when not given.
+    `measured` = (frequency Hz, T, S, coherence) estimated from a run's data adds |T| and |S|
+    (= E) as dots where the coherence is at least MIN_COHERENCE."""
     loop = law if isinstance(law, ClosedLoopLTI) else close_loop(law, plant)
     m = measures if measures is not None else loop_measures(loop, loop.plant)
     f = frequencies_hz if frequencies_hz is not None else default_frequencies_hz(loop.plant.sample_rate_hz)

@@ -243,7 +243,11 @@ def loop_measures(
     uncertainty: Mapping[str, Weight] | None = None,
     frequencies_hz: FloatArray | None = None,
 ) -> LoopMeasures:
-    """All §3.3 measures of `law` closed around `plant` (LoopPlant, preset name or StagePreset).
+    """All §3.3 measures (SI: Hz, √Hz, m/V, dB, deg, rad/s) of `law` closed around `plant`.
+
+    `law`: a law object with `controller_lti()` and `measurement_channels` (see `close_loop`) or an
+    already closed `ClosedLoopLTI`; `plant`: any form of `closed_loop.resolve_plant` (preset name,
+    StagePreset, stage file, python-control system V → m or plant file, LoopPlant).
 
     For an unstable loop the norms are inf and the bandwidth nan, so callers can rank loops
     without special cases.
@@ -279,7 +283,8 @@ def loop_measures(
 
 
 def check_closed_loop(law: Any, plant: Any) -> tuple[bool, complex]:
-    """(stable, worst pole) of `law` on `plant`: the pole with the largest real part, rad/s.
+    """(stable, worst pole) of `law` on `plant`: the pole with the largest real part, rad/s. `law`
+    and `plant` as for `loop_measures`.
 
     Cheap enough for a parameter-change callback (one interconnection and one eigenvalue
     problem); use `instability_reason` for the message a node returns.

@@ -42,7 +42,10 @@ def loop_plant(
     include_instrumentation: bool = True,
     payload_on: bool | None = None,
 ) -> LoopPlant:
-    """The LoopPlant of a stage preset (name, e.g. "table_3_1", or a StagePreset).
+    """The LoopPlant of a stage preset (name, e.g. "table_3_1", a stage YAML file or a StagePreset); a
+    python-control plant (system, plant file, `module:attribute`, LoopPlant: `plants.plant_source`) is
+    returned as its LoopPlant with `requirements` applied (it has no instrumentation to include and
+    only the `displacement` channel).
 
     `requirements` are stage settings as laws state them: `filter_cutoff_hz` and
     `filter_order` set W_r = W_a (3.45); `shunt_inductance_h` and `shunt_resistance_ohm`
@@ -51,9 +54,16 @@ def loop_plant(
     capacitive sensor's noise n_y (m), added before the sensor filter.
     `include_instrumentation=False` drops the amplifier and sensor bandwidths (§4.2, §6.2).
     """
+    from nanopos_control.analysis.plants import plant_source
     from nanopos_plant.models.signal_chain import ShuntConfig, plant_lti
 
-    preset = as_preset(source)
+    found = plant_source(source)
+    if isinstance(found, LoopPlant):
+        if channels is not None and tuple(channels) != found.channels:
+            raise ValueError(f"plant {found.name} provides the channels {list(found.channels)} only, "
+                             f"not {list(channels)}")
+        return found.with_requirements(requirements) if requirements else found
+    preset = as_preset(found)
     reqs = dict(requirements or {})
     unknown = sorted(set(reqs) - set(KNOWN_REQUIREMENTS))
     if unknown:

@@ -94,7 +94,10 @@ class FlatnessObjective:
         uncertainty: Mapping[str, Any] | None = None,
         fixed: Mapping[str, float] | None = None,
         include_instrumentation: bool = True,
+        plant: LoopPlant | None = None,
     ) -> None:
+        """`preset`: the StagePreset the scheme's space is read from; `plant`: the LoopPlant the loop is
+        closed on (default: the preset's, with or without instrumentation)."""
         self.scheme: Scheme | None = scheme
         self.preset = preset
         self.space = scheme.space(preset)
@@ -103,9 +106,9 @@ class FlatnessObjective:
         def make(values: Mapping[str, float]) -> Any:
             return scheme.law_class(scheme.params_class(**values).validated(), fs)
 
-        self._setup(make, self.space.tunables, {**self.space.fixed, **(fixed or {})}, fixed,
-                    loop_plant(preset, include_instrumentation=include_instrumentation), fs, frequencies_hz,
-                    uncertainty)
+        closed_on = plant if plant is not None else loop_plant(preset, include_instrumentation=include_instrumentation)
+        self._setup(make, self.space.tunables, {**self.space.fixed, **(fixed or {})}, fixed, closed_on, fs,
+                    frequencies_hz, uncertainty)
 
     @classmethod
     def for_law(
@@ -245,8 +248,19 @@ def tune(
     frequencies_hz: FloatArray | None = None,
     max_evaluations: int = 400,
     include_instrumentation: bool = True,
+    sample_rate_hz: float | None = None,
 ) -> TuningResult:
-    """Tune `scheme_name` ("integral", "ppf", "irc", "iff", "psd", "di", "mrc") on `plant`.
+    """Tune `scheme_name` (a name of `scheme_names()`: "integral", "ppf", "irc", "iff", "psd", "di",
+    "mrc" or a registered user law) on `plant`; for a user's law object without a registry entry use
+    `tune_law`.
+
+    `plant`: a stage preset name, a StagePreset, a stage YAML file, or a python-control plant (a
+    TransferFunction/StateSpace read as u in V → displacement in m, a plant from
+    `analysis.lti_plant(sys, input_unit=..., output_unit=..., sample_rate_hz=...)`, a python-control
+    plant file or `module:attribute`; see `analysis.plants`). On a python-control plant the scheme's
+    search bounds come from the modes read off G(s) (`analysis.modal_preset`) and the loop closes on G
+    itself; `sample_rate_hz` (Hz) is its loop rate when the plant does not carry one. Schemes that need
+    a force sensor (IFF) or a charge model (PSD) need a stage model.
 
     method: "grid+nelder-mead" (default: coarse grid over the bounds, then Nelder–Mead from the
     best point), "nelder-mead" (from `start` or the scheme's physics-based initial point) or
@@ -257,13 +271,32 @@ def tune(
     """
     t0 = time.perf_counter()
     scheme = get_scheme(scheme_name)
-    preset = as_preset(plant)
+    preset, closed_on = _space_and_plant(plant, sample_rate_hz)
     objective = FlatnessObjective(
         scheme, preset, frequencies_hz=frequencies_hz, uncertainty=uncertainty, fixed=fixed,
-        include_instrumentation=include_instrumentation,
+        include_instrumentation=include_instrumentation, plant=closed_on,
     )
     return _optimise(objective, scheme_name, preset.name, t0, method=method, grid_points=grid_points, start=start,
                      uncertainty=uncertainty, max_evaluations=max_evaluations)
+
+
+def _space_and_plant(plant: Any, sample_rate_hz: float | None = None) -> tuple[Any, LoopPlant | None]:
+    """(the StagePreset a scheme's space and loop rate are read from, the LoopPlant to close the loop on
+    or None for the preset's own) for any plant form (`analysis.plants.plant_source`)."""
+    from dataclasses import replace
+
+    from nanopos_control.analysis.plants import modal_preset, plant_source
+
+    source = plant_source(plant)
+    if not isinstance(source, LoopPlant):
+        preset = as_preset(source)
+        return (replace(preset, sample_rate_hz=float(sample_rate_hz)) if sample_rate_hz is not None else preset), None
+    if sample_rate_hz is not None:
+        source = replace(source, sample_rate_hz=float(sample_rate_hz))
+    if source.structure is None:
+        raise ValueError(f"plant {source.name or '(unnamed)'} is a LoopPlant without a python-control G(s): "
+                         "tune a scheme on a stage preset, stage file or python-control plant")
+    return modal_preset(source), source
 
 
 def tune_law(
@@ -359,15 +392,18 @@ def minmax_real_cutoff(
     Returns (cut-off in Hz, the minimised max Re λ in rad/s). The thesis evaluates (3.48) on
     G_d with C(s), F(s) of (3.46)–(3.47) only, so the amplifier and sensor bandwidths are left
     out by default. A coarse scan locates the basin, a bounded scalar search refines it.
+
+    `plant`: a preset name, StagePreset, stage file or python-control plant (see `tune`; its dominant mode
+    is read off G(s), and `include_instrumentation` does not apply: it has none).
     """
     from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
     from nanopos_control.tuning.registry import dominant_integral_limit, dominant_mode
 
-    preset = as_preset(plant)
+    preset, closed_on = _space_and_plant(plant)
     k_i = integral_gain if integral_gain is not None else dominant_integral_limit(preset)
     f2 = dominant_mode(preset).natural_frequency / (2.0 * math.pi)
     lo, hi = bounds_hz if bounds_hz is not None else (0.1 * f2, min(10.0 * f2, 0.45 * preset.sample_rate_hz))
-    base = loop_plant(preset, include_instrumentation=include_instrumentation)
+    base = closed_on if closed_on is not None else loop_plant(preset, include_instrumentation=include_instrumentation)
 
     def max_real(cutoff_hz: float) -> float:
         law = DampingIntegral(DampingIntegralParams(k_i, float(cutoff_hz)), preset.sample_rate_hz)
