@@ -37,6 +37,7 @@ from nanopos_control.analysis import (
     h2_norm,
     is_stable,
     loop_plant,
+    plant_source,
 )
 from nanopos_control.laws.proportional_integral import ProportionalIntegral, ProportionalIntegralParams
 from nanopos_control.laws.repetitive import RepetitiveParams, filter_responses, q_r_state_space
@@ -53,14 +54,26 @@ SENSOR_NOISE_DENSITY = 7.9e-12  # √S_nw, m/√Hz: 2.5 nm RMS over 100 kHz (§4
 # ==============================================================================================
 # plant and PI loop
 # ==============================================================================================
-def chapter4_plant(include_instrumentation: bool = False, preset: str = PRESET) -> LoopPlant:
+def chapter4_plant(include_instrumentation: bool = False, preset: Any = PRESET) -> LoopPlant:
     """The Table 4.1 stage with W_r = W_a; amplifier and sensor dynamics neglected as in §4.2."""
     return loop_plant(preset, channels=("displacement",), include_instrumentation=include_instrumentation)
 
 
-def pi_loop(params: ProportionalIntegralParams, plant: LoopPlant | None = None) -> ClosedLoopLTI:
-    """The modified PI law (4.17) closed around the chapter-4 plant (filters set from `params`)."""
-    lp = plant if plant is not None else chapter4_plant()
+def ch4_plant(plant: Any = None) -> LoopPlant:
+    """The plant of the chapter-4 functions: None → `chapter4_plant()`; a preset name, StagePreset or
+    stage file → its displacement-only plant without amplifier and sensor bandwidths (§4.2); a
+    python-control plant (system read as u in V → displacement in m, plant file, `module:attribute`) or
+    a LoopPlant as `analysis.resolve_plant` converts it. The PI law sets W_r = W_a on every form."""
+    if plant is None:
+        return chapter4_plant()
+    source = plant_source(plant)
+    return source if isinstance(source, LoopPlant) else chapter4_plant(preset=source)
+
+
+def pi_loop(params: ProportionalIntegralParams, plant: Any = None) -> ClosedLoopLTI:
+    """The modified PI law (4.17) closed around `plant` (see `ch4_plant`; default the Table 4.1
+    stage), filters set from `params`."""
+    lp = ch4_plant(plant)
     return close_loop(ProportionalIntegral(params, SAMPLE_RATE_HZ), lp)
 
 
@@ -95,7 +108,7 @@ def proportional_gain_limit(gain: float, damping: float, natural_frequency: floa
     return 2 * z * w0 * (w0**2 + 2 * z * w0 * wc + wc**2) / (wc * gain)  # (4.19)
 
 
-def max_pole_real_part(params: ProportionalIntegralParams, plant: LoopPlant | None = None) -> float:
+def max_pole_real_part(params: ProportionalIntegralParams, plant: Any = None) -> float:
     """Largest real part of the closed-loop eigenvalues, rad/s (the inner term of (4.20))."""
     poles = pi_loop(params, plant).poles()
     return float(np.max(poles.real))
@@ -104,7 +117,7 @@ def max_pole_real_part(params: ProportionalIntegralParams, plant: LoopPlant | No
 def minmax_real_part_cutoff(
     proportional_gain: float,
     integral_gain: float,
-    plant: LoopPlant | None = None,
+    plant: Any = None,
     bounds_hz: tuple[float, float] = (50.0, 50e3),
     points: int = 60,
 ) -> tuple[float, float]:
@@ -113,7 +126,7 @@ def minmax_real_part_cutoff(
     A log grid over `bounds_hz` finds the basin (the function has several local minima), then a
     bounded scalar search refines it. Returns f_c in Hz and the attained max Re λ in rad/s.
     """
-    lp = plant if plant is not None else chapter4_plant()
+    lp = ch4_plant(plant)
 
     def cost(log_fc: float) -> float:
         p = ProportionalIntegralParams(proportional_gain, integral_gain, float(10.0**log_fc))
@@ -129,11 +142,11 @@ def minmax_real_part_cutoff(
 
 
 def integral_gain_limit(
-    proportional_gain: float, filter_cutoff_hz: float, plant: LoopPlant | None = None,
+    proportional_gain: float, filter_cutoff_hz: float, plant: Any = None,
     bracket: tuple[float, float] = (1e6, 1e12),
 ) -> float:
     """Largest k_i (V/(m s)) with a stable PI loop at this k_p and f_c, by bisection on stability."""
-    lp = plant if plant is not None else chapter4_plant()
+    lp = ch4_plant(plant)
 
     def stable(ki: float) -> bool:
         return max_pole_real_part(ProportionalIntegralParams(proportional_gain, ki, filter_cutoff_hz), lp) < 0
@@ -205,7 +218,7 @@ class PIMeasures:
 
 def pi_measures(
     params: ProportionalIntegralParams,
-    plant: LoopPlant | None = None,
+    plant: Any = None,
     uncertainty: control.TransferFunction | control.StateSpace | None = None,
     noise_density: float = SENSOR_NOISE_DENSITY,
     frequencies_hz: FloatArray | None = None,
@@ -238,7 +251,7 @@ def pi_measures(
 def tune_pi(
     proportional_gain: float,
     x0: tuple[float, float],
-    plant: LoopPlant | None = None,
+    plant: Any = None,
     frequencies_hz: FloatArray | None = None,
     uncertainty: control.TransferFunction | control.StateSpace | None = None,
 ) -> tuple[ProportionalIntegralParams, float]:
@@ -250,7 +263,7 @@ def tune_pi(
     to f_s/2; the thesis states none). On a linear 1 Hz grid to 5 kHz instead, the optimum moves
     by +0.6 % in k_i and +1 % in f_c.
     """
-    lp = plant if plant is not None else chapter4_plant()
+    lp = ch4_plant(plant)
     f = frequencies_hz if frequencies_hz is not None else cost_frequencies_hz(SAMPLE_RATE_HZ)
     weight = None if uncertainty is None else frequency_response(uncertainty, f)
 

@@ -23,14 +23,15 @@ from nanopos_tools.cli.ros import CliError
 
 def add_parser(subparsers: Any) -> None:
     from nanopos_control.tuning import scheme_names
+    from nanopos_tools.cli.tune import PLANT_HELP
 
     parser = subparsers.add_parser(
         "loop", help="measures and figure of a designed loop (Bode of L, T, E, D, N; Nyquist; poles)",
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=__doc__.split("\n\n", 1)[1])
     parser.add_argument("scheme", choices=scheme_names(), metavar="SCHEME", help=f"one of {', '.join(scheme_names())}")
-    parser.add_argument("--plant", help="stage preset name or stage YAML file (default: the file's plant_preset, "
-                        "else table_3_1)")
+    parser.add_argument("--plant", help=PLANT_HELP + " (default: the file's plant_preset, else table_3_1); on a "
+                        "python-control plant every law parameter must be given (--params, --set)")
     parser.add_argument("--params", metavar="FILE", help="ROS 2 parameter file with the controller's section")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a law parameter (SI units), after the file")
@@ -84,12 +85,14 @@ def law_values(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, st
     for name, value in pinned.items():
         values[name], source[name] = value, "--set"
     if any(name not in values for name in fields):
-        from nanopos_plant.models.stage_file import StageFileError, resolve_plant
+        from nanopos_control.analysis.closed_loop import LoopPlant
+        from nanopos_tools.cli.tune import load_plant
 
-        try:
-            resolve_plant(plant)  # a mistyped --plant is named as the plant, not as the node's plant_preset
-        except StageFileError as error:
-            raise CliError(str(error)) from error
+        found, _ = load_plant(plant)  # a mistyped --plant is named as the plant, not as the node's plant_preset
+        if isinstance(found, LoopPlant):
+            missing = [name for name in fields if name not in values]
+            raise CliError(f"{plant} is a python-control plant: the controller node's defaults are per stage "
+                           f"preset, so give {', '.join(missing)} with --params or --set")
         node_values = {k: v for k, v in from_file.items() if k not in fields and k != "plant_preset"}
         try:
             filled, filled_source = node_filled_parameters(args.scheme, values, plant, "", node_values)
@@ -102,23 +105,24 @@ def law_values(args: argparse.Namespace) -> tuple[dict[str, float], dict[str, st
 
 
 def run(args: argparse.Namespace) -> int:
-    from nanopos_control.analysis.closed_loop import close_loop
+    from nanopos_control.analysis.closed_loop import LoopPlant, close_loop
     from nanopos_control.analysis.measures import loop_measures
     from nanopos_control.analysis.stage import loop_plant
     from nanopos_control.tuning import get_scheme
-    from nanopos_plant.models.stage_file import StageFileError, resolve_plant
-    from nanopos_tools.cli.tune import MEASURE_UNITS, measures_document, print_measures
+    from nanopos_tools.cli.tune import MEASURE_UNITS, load_plant, measures_document, print_measures
 
     values, source, unused, plant_name = law_values(args)
-    try:
-        preset = resolve_plant(plant_name)
-    except StageFileError as error:
-        raise CliError(str(error)) from error
+    preset, _ = load_plant(plant_name, args.thesis_plant)
     scheme = get_scheme(args.scheme)
     try:
         params = scheme.params_class(**values).validated()
-        law = scheme.law_class(params, float(preset.sample_rate_hz))
-        plant = loop_plant(preset, include_instrumentation=not args.thesis_plant)
+        if isinstance(preset, LoopPlant):  # a python-control plant: its file states the loop rate
+            if preset.sample_rate_hz is None:
+                raise ValueError(f"{plant_name} has no loop rate: build it with lti_plant(..., sample_rate_hz=...)")
+            plant = preset
+        else:
+            plant = loop_plant(preset, include_instrumentation=not args.thesis_plant)
+        law = scheme.law_class(params, float(plant.sample_rate_hz))
         loop = close_loop(law, plant)
     except ValueError as error:
         raise CliError(str(error)) from error

@@ -12,6 +12,27 @@ from typing import Any
 from nanopos_control import schemes  # the registry: standard library only
 from nanopos_tools.cli.ros import CliError
 
+PLANT_HELP = ("stage preset name, stage YAML file, python-control plant file (YAML: transfer_function {num, den} "
+              "or state_space {A, B, C, D}, input_unit, output_unit, sample_rate_hz; docs/cli.md) or "
+              "module:attribute naming a python-control system (V -> m) or an analysis.lti_plant")
+
+
+def load_plant(text: str, thesis_plant: bool = False) -> tuple[Any, str]:
+    """(the plant of --plant: a StagePreset or, for a python-control plant, its LoopPlant; its name).
+    A bad one is a CliError naming the reason; --thesis-plant on a python-control plant is said unused."""
+    from nanopos_control.analysis.closed_loop import LoopPlant
+    from nanopos_control.analysis.plants import plant_source
+
+    try:
+        plant = plant_source(text)
+    except ValueError as error:
+        raise CliError(f"--plant {text}: {error}" if text not in str(error) else str(error)) from error
+    if isinstance(plant, LoopPlant) and thesis_plant:
+        print("note: --thesis-plant is not used: a python-control plant has no amplifier or sensor poles to drop",
+              file=sys.stderr)
+    return plant, plant.name
+
+
 # The controller node each built-in scheme runs as (an alias of the registry's `node.name`).
 CONTROLLER_NODES = {name: schemes.node_name(name) for name in schemes.built_in_names()}
 
@@ -25,7 +46,7 @@ def add_parser(subparsers: Any) -> None:
                     "parameters; prints the optimum (SI units) and the loop measures.")
     parser.add_argument("scheme", choices=scheme_names(), metavar="SCHEME",
                         help=f"one of {', '.join(scheme_names())}")
-    parser.add_argument("--plant", default="table_3_1", help="stage preset name or stage YAML file (default table_3_1)")
+    parser.add_argument("--plant", default="table_3_1", help=PLANT_HELP + " (default table_3_1)")
     parser.add_argument("--method", default="grid+nelder-mead", choices=["grid+nelder-mead", "nelder-mead", "grid"])
     parser.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE",
                         help="pin a parameter (SI units), e.g. --fix filter_cutoff_hz=2150")
@@ -128,14 +149,14 @@ def write_params_file(args: argparse.Namespace, params: dict[str, Any], cost: fl
 
 
 def run(args: argparse.Namespace) -> int:
+    from nanopos_control.analysis.closed_loop import LoopPlant
     from nanopos_control.tuning import tune
-    from nanopos_plant.models.stage_file import StageFileError, resolve_plant
 
     fixed = fixed_values(args.fix, args.scheme)  # before the plant is built: a typo fails at once
-    try:
-        plant = resolve_plant(args.plant)
-    except StageFileError as error:
-        raise CliError(str(error)) from error
+    plant, _ = load_plant(args.plant, args.thesis_plant)
+    if args.write_params and isinstance(plant, LoopPlant):
+        raise CliError(f"--write-params: {args.plant} is a python-control plant, which the stage node cannot run; "
+                       "write it as a stage file (modes, signal chain) to tune and run on it")
     print(f"tuning {args.scheme} on {plant.name} ({args.method}) ...", file=sys.stderr, flush=True)
     try:
         result = tune(args.scheme, plant, method=args.method, fixed=fixed or None,
