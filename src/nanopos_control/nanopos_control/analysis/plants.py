@@ -213,9 +213,16 @@ def plant_source(plant: Any) -> Any:
             raise ValueError(str(error)) from None
         if isinstance(data, Mapping) and ("transfer_function" in data or "state_space" in data):
             return plant_from_mapping(data, plant)
+    from nanopos_plant.models.stage_file import StageFileError
     from nanopos_plant.models.stage_file import resolve_plant as resolve_stage_plant
 
-    return as_preset(resolve_stage_plant(plant))
+    try:
+        return as_preset(resolve_stage_plant(plant))
+    except StageFileError as error:
+        if "not a stage file" in str(error):
+            raise StageFileError(f"{error}; nor a python-control plant file (no transfer_function or "
+                                 "state_space key)") from None
+        raise
 
 
 def modal_preset(plant: LoopPlant) -> Any:
