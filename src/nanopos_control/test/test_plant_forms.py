@@ -192,6 +192,14 @@ def test_the_chapter_3_and_4_design_functions_take_every_form(forms):
                                     reference.h2_t], rtol=RTOL, err_msg=name)
         assert analysis_ch4.max_pole_real_part(params, plant) == pytest.approx(
             analysis_ch4.max_pole_real_part(params, forms["preset"]), rel=RTOL)
+    # the stability limit by bisection (stops at hi/lo < 1 + 1e-7) and the min-max cut-off (4.20) (a bounded
+    # search at a kink of max Re λ: the cut-off to 1e-4 as for (3.48) above, the attained value to RTOL)
+    limits = {name: analysis_ch4.integral_gain_limit(0.5, 2000.0, plant) for name, plant in forms.items()}
+    cut = {name: analysis_ch4.minmax_real_part_cutoff(0.5, 2e7, plant, points=20) for name, plant in forms.items()}
+    for name in forms:
+        assert limits[name] == pytest.approx(limits["preset"], rel=1e-6), name
+        assert cut[name][0] == pytest.approx(cut["preset"][0], rel=1e-4), name
+        assert cut[name][1] == pytest.approx(cut["preset"][1], rel=RTOL), name
 
 
 def test_a_user_law_is_tuned_on_the_python_control_plant_as_on_the_preset(forms):
