@@ -24,15 +24,16 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from nanopos_ident.laws.prefilters import signal_chain_filter
+from nanopos_ident.laws.prefilters import DiscreteFilter, signal_chain_filter
 from nanopos_ident.laws.regressor import theta_from_model
 from nanopos_ident.offline import IdentResult, WindowFit, identify, window_fit
+from nanopos_plant.models.presets import StagePreset, get_preset
 from nanopos_plant.models.stage import SimulatedStage
 from nanopos_plant.models.trajectories import FilteredPRBS, ModifiedTriangle, Trajectory
 from nanopos_plant.reproduction import ReproductionRecord
@@ -62,6 +63,19 @@ THESIS_TABLE_5_1: dict[str, dict[str, float]] = {
                    "dc_gain": 0.116 * UM},
 }
 NOISE_RMS_THESIS_NM = 1.26  # §5.2 caption of Table 5.2
+# source: assumed, not in the thesis: §5.4.2 says only "a smoothed triangle-wave". §2.4.1's 10 % smoothing
+# (chapter 2's feed-forward experiments) makes each corner a 5 ms polynomial that cuts the 410–490 Hz
+# harmonics, the triangle's only excitation of the resonance, to 1/10 of the triangle's (0.03–0.04 mV of
+# 1 V), below the converters' noise there (issue 24 item 1, `resonance_harmonics`). 1 % (0.5 ms, five
+# samples) keeps those harmonics within 10 % of the unsmoothed triangle's and still rounds the corners.
+TRIANGLE_LINEAR_FRACTION = 0.99
+# source: assumed, not in the thesis: §4.5.1's 13–15 effective bits are the ADC's (its SNR sets the sensor
+# channel's noise floor); no DAC noise is stated. The stage preset gives the DAC the ADC's 15 bits, i.e.
+# white noise of 3.5 mV RMS at the actuator (20 V/V) that the regressor, built from the command, cannot see;
+# at the triangle's 1 V it drives the resonance harder than the triangle does and biases every law (RLS and
+# the IAL drive a1 to −40…−50 %, the EKFs' b0 −4 %; `triangle_information` computes the Cramér–Rao bound
+# with it). The chapter-5 stage keeps the DAC's 16-bit quantisation only.
+DAC_EFFECTIVE_BITS: float | None = None
 
 NOTE_RMSE = (
     "simulation: one-mode stage without hysteresis or payload-removal disturbance; the thesis' PRBS RMSE "
@@ -108,24 +122,61 @@ def sizes(quick: bool) -> tuple[float, float]:
     return (20.0, 10.0) if quick else (200.0, 100.0)
 
 
-def excitation_trajectory(excitation: str, sample_rate_hz: float = FS) -> Trajectory:
+def excitation_trajectory(excitation: str, sample_rate_hz: float = FS,
+                          linear_fraction: float | None = None) -> Trajectory:
     """§5.4.2: PRBS with power in 0–1 kHz, or a smoothed 10 Hz triangle, both 1 V.
 
-    The trajectory's value is used directly as the open-loop command u (V, u_a scale)."""
+    The trajectory's value is used directly as the open-loop command u (V, u_a scale);
+    `linear_fraction` overrides TRIANGLE_LINEAR_FRACTION."""
     if excitation == "prbs":
         return FilteredPRBS.broadband(1.0, sample_rate_hz, bandwidth_hz=1e3)
     if excitation == "triangle":
-        return ModifiedTriangle(1.0, 10.0, sample_rate_hz)
+        lin = TRIANGLE_LINEAR_FRACTION if linear_fraction is None else float(linear_fraction)
+        return ModifiedTriangle(1.0, 10.0, sample_rate_hz, linear_fraction=lin)
     raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
 
 
-def simulate_experiment(excitation: str, quick: bool = True, seed: int = 0) -> ExperimentRecord:
-    """Open-loop run of the Table 5.1 stage with the payload removed half-way (§5.4.2)."""
+def stage_preset(dac_effective_bits: float | None = DAC_EFFECTIVE_BITS) -> StagePreset:
+    """The Table 5.1 stage with the payload on, its DAC given `dac_effective_bits` (None: the
+    16-bit quantisation alone; see DAC_EFFECTIVE_BITS)."""
+    preset = get_preset("table_5_1_payload")
+    chain = preset.config.chain
+    chain = replace(chain, dac=replace(chain.dac, effective_bits=dac_effective_bits))
+    return replace(preset, config=replace(preset.config, chain=chain).validated())
+
+
+def dac_output(u: NDArray[np.float64], preset: StagePreset) -> NDArray[np.float64]:
+    """u (V, u_a scale) as the preset's DAC writes it: u / amplifier gain rounded to the DAC's code
+    (the stage's Converter rounding, without its noise), times the gain again."""
+    chain = preset.config.chain
+    gain, lsb = chain.amplifier.gain, chain.dac.lsb
+    return np.floor(np.asarray(u, dtype=float) / gain / lsb + 0.5) * lsb * gain
+
+
+def simulate_experiment(excitation: str, quick: bool = True, seed: int = 0,
+                        dac_effective_bits: float | None = DAC_EFFECTIVE_BITS,
+                        duration_s: float | None = None, linear_fraction: float | None = None,
+                        record_dac_output: bool = True) -> ExperimentRecord:
+    """Open-loop run of the Table 5.1 stage with the payload removed half-way (§5.4.2).
+
+    The recorded input is the command as the DAC writes it (rounded to its 16-bit code, back at
+    the u_a scale) when `record_dac_output`: the code is what the controller sends, so it is known
+    exactly, and the 6 mV steps (at 20 V/V) of the rounding are, beside the 1 V triangle's 0.6 mV
+    of resonance harmonics, an input the laws would otherwise not see (the EKFs' b0 −2.5 %).
+    `duration_s` shortens the run (payload removed half-way still); `dac_effective_bits` as
+    `stage_preset`; `linear_fraction` as `excitation_trajectory`."""
     duration, t_off = sizes(quick)
+    if duration_s is not None:
+        if not duration_s > 0:
+            raise ValueError(f"duration_s must be > 0, got {duration_s}")
+        duration, t_off = float(duration_s), 0.5 * float(duration_s)
     n = int(round(duration * FS))
     k_off = int(round(t_off * FS))
-    u = excitation_trajectory(excitation).frame(0, n)[0].astype(float)
-    stage = SimulatedStage("table_5_1_payload", sample_rate_hz=FS, seed=seed)
+    u = excitation_trajectory(excitation, linear_fraction=linear_fraction).frame(0, n)[0].astype(float)
+    preset = stage_preset(dac_effective_bits)
+    if record_dac_output:
+        u = dac_output(u, preset)
+    stage = SimulatedStage(preset, sample_rate_hz=FS, seed=seed)
     y = np.empty(n)
     w = np.empty(n)
     for k in range(n):
@@ -232,6 +283,61 @@ def true_theta(config: str) -> NDArray[np.float64]:
 
     mode = get_preset(f"table_5_1_{config}").model.modes[0]
     return theta_from_model(mode.gain, mode.damping, mode.natural_frequency)
+
+
+def resonance_harmonics(linear_fraction: float, band_hz: tuple[float, float] = (400.0, 500.0)) -> float:
+    """RMS (V) of the 1 V, 10 Hz modified triangle's harmonics inside `band_hz` (both resonances,
+    423 and 483 Hz): the part of the excitation that carries the information on a1 and a0/b0."""
+    tri = ModifiedTriangle(1.0, 10.0, FS, linear_fraction=linear_fraction)
+    n = int(round(FS / 10.0))  # one period
+    spectrum = np.fft.rfft(tri.frame(0, n)[0].astype(float)) / n
+    f = np.fft.rfftfreq(n, 1.0 / FS)
+    inside = (f >= band_hz[0]) & (f <= band_hz[1])
+    return float(np.sqrt(2.0 * np.sum(np.abs(spectrum[inside]) ** 2)))
+
+
+def triangle_information(config: str, dac_effective_bits: float | None = DAC_EFFECTIVE_BITS,
+                         linear_fraction: float | None = None, window_s: float = 25.0) -> NDArray[np.float64]:
+    """Cramér–Rao bound on (b0, a1, a0) from one evaluation window of the triangle experiment,
+    as relative standard deviations.
+
+    Output-error Fisher information of y_m = W_r W_a G_w(θ) u + v over `window_s` (Δt₁ is 25 s),
+    evaluated in the frequency domain, F = (1/N) Σ_k Re(S_k S_kᴴ)/Φ_v(ω_k), S_k the DFT of the
+    relative sensitivities θ_i ∂y/∂θ_i. Φ_v: the ADC's effective-bit noise and the probe's noise
+    through W_a (white at the samples), plus the DAC's noise (its effective bits when given, else its
+    quantisation, taken as white) through the amplifier, W_r, G_w and W_a. A lower bound on the
+    spread of any unbiased estimate's window mean; it ignores the unmodelled amplifier/probe poles."""
+    preset = stage_preset(dac_effective_bits)
+    chain_cfg = preset.config.chain
+    b0, a1, a0 = true_theta(config)
+    lin = TRIANGLE_LINEAR_FRACTION if linear_fraction is None else float(linear_fraction)
+    n_warm = int(round(0.5 * FS))
+    n = int(round(window_s * FS))
+    u = ModifiedTriangle(1.0, 10.0, FS, linear_fraction=lin).frame(0, n + n_warm)[0].astype(float)
+    chain = signal_chain_filter(chain_cfg.anti_aliasing.cutoff_hz, chain_cfg.anti_aliasing.order)
+    import control
+
+    den = [1.0, a1, a0]
+    den2 = np.polymul(den, den)
+    partials = (control.tf([1.0], den), control.tf([-b0, 0.0], den2), control.tf([-b0], den2))  # ∂G/∂θ
+    sens = np.column_stack([DiscreteFilter(chain * g, FS, "zoh").filter(u)[n_warm:, 0] for g in partials])
+    sens *= np.array([b0, a1, a0])
+    # white measurement noise per sample: the ADC's effective lsb, the probe's density over W_a's
+    # noise bandwidth (1.11 f_c for a 2nd-order Butterworth)
+    adc, sensor = chain_cfg.adc, chain_cfg.sensor
+    var_adc = adc.effective_lsb**2 / 12.0 / sensor.gain**2
+    order = chain_cfg.anti_aliasing.order
+    enbw = chain_cfg.anti_aliasing.cutoff_hz * (math.pi / (2 * order)) / math.sin(math.pi / (2 * order))
+    var_meas = var_adc + sensor.noise_density**2 * enbw
+    dac = chain_cfg.dac
+    var_dac = (dac.effective_lsb**2 / 12.0) * chain_cfg.amplifier.gain**2  # at the actuator (u_a scale)
+    omega = 2 * math.pi * np.fft.fftfreq(n, 1.0 / FS)
+    plant = control.sample_system(chain * control.tf([b0], den), 1.0 / FS, method="zoh")
+    h = np.asarray(plant(np.exp(1j * omega / FS))).ravel()
+    phi_v = var_meas + np.abs(h) ** 2 * var_dac
+    s_k = np.fft.fft(sens, axis=0)
+    fisher = np.real(s_k.T @ np.conj(s_k / phi_v[:, None])) / n
+    return np.sqrt(np.diag(np.linalg.inv(fisher)))
 
 
 def figure_estimates(excitation: str, path: str | Path, quick: bool = True) -> Path:
