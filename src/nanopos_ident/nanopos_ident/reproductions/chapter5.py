@@ -3,7 +3,10 @@
 Experiment (§5.4.2): the stage (preset `table_5_1_payload`, 10 kHz, W_r = W_a = 2nd-order
 Butterworth at 1 kHz, 10 kHz amplifier, 100 kHz probe, DS1103 converters, sensor noise) is
 driven in open loop by a 1 V PRBS with its power in 0–1 kHz, or by a 1 V smoothed 10 Hz
-triangle (the modified triangle of §2.11); the payload is removed half-way (100 s of 200 s).
+triangle (the modified triangle of §2.11, 1 % of it smoothed: TRIANGLE_LINEAR_FRACTION); the
+payload is removed half-way (100 s of 200 s). The DAC is quantised to 16 bits without the ADC's
+effective-bit noise (DAC_EFFECTIVE_BITS) and the recorded input is its code (`dac_output`):
+issue 24 item 1 found these three to be what biased the triangle estimates (docs/triangle_identification.md).
 The four adaptive laws (RLS (D.1), the integral adaptive law (D.2), the continuous EKF
 (D.3.1) and the hybrid EKF (D.3.2)) run on the pre-filtered signals of fig. 5.4 with the
 tunings of §5.4.3 (`nanopos_ident.offline`).
@@ -89,6 +92,9 @@ TOL_PARAM = {"b0": 0.02, "a0": 0.02, "f0_hz": 0.02, "dc_gain": 0.02, "a1": 0.15,
 CAUSE_PARAM = ("model mismatch: the one-mode regressor omits the stage's 10 kHz amplifier and 100 kHz probe "
                "poles (lag ≤ {lag:.1f}° at the resonance, read as damping): 2 % on b0, a0, f0 and the DC gain, "
                "15 % on a1 and ζ, whose parameter sensitivity is small (§5.3)")
+NOTE_QUICK_TRIANGLE = (
+    "; quick run: Δt₁ and Δt₂ start 7.5 s after the start and after the payload change, before RLS (κ_f = 0.25 1/s) "
+    "and the EKFs' a1 (Q₁'s 5e-2) have settled; the full-size run (75 s) meets the 2 %/15 % targets")
 NOT_COMPARABLE_PRBS = (
     "model mismatch: the thesis' PRBS RMSE (20–97 nm) is dominated by the real stage's second mode and "
     "input-dependent parameters, which the one-mode simulated stage does not have")
@@ -245,7 +251,8 @@ def table_5_2(quick: bool = True) -> list[ReproductionRecord]:
                 table="5.2", row=row, quantity=f"rmse_{method}", ours=fit.rmse_m / NM,
                 thesis=thesis, unit="nm",
                 note=NOTE_RMSE + ("; IAL not in the thesis" if method == "ial" else "")
-                + ("; quick run: 20 s" if quick else ""),
+                + ("; quick run: 20 s" if quick else "")
+                + (NOTE_QUICK_TRIANGLE if quick and exc == "triangle" and method in ("ekf", "hekf") else ""),
                 extra={"window_s": (fit.start_s, fit.stop_s), "measured_rms_nm": fit.measured_rms_m / NM},
                 tolerance=tol, cause=cause, not_comparable=other,
             ))
@@ -267,14 +274,26 @@ def table_5_1_estimates(quick: bool = True) -> list[ReproductionRecord]:
                          "dc_gain": "m/V"}
                 lag = math.degrees(math.atan(THESIS_TABLE_5_1[cfg]["f0_hz"] / 10e3)
                                    + math.atan(THESIS_TABLE_5_1[cfg]["f0_hz"] / 100e3))
+                crb = dict(zip(("b0", "a1", "a0"), _triangle_crb(cfg), strict=True)) if exc == "triangle" else {}
                 for q, v in values.items():
+                    truth = THESIS_TABLE_5_1[cfg][q]
+                    extra: dict[str, object] = {"error_vs_truth": float(v) / truth - 1.0}
+                    if q in crb:
+                        extra["cramer_rao_rel_std"] = crb[q]  # one window, `triangle_information`
                     records.append(ReproductionRecord(
                         table="5.1", row=f"{METHOD_LABEL[method]}, {EXCITATION_LABEL[exc]}, {CONFIG_LABEL[cfg]}",
-                        quantity=q, ours=float(v), thesis=THESIS_TABLE_5_1[cfg][q], unit=units[q],
-                        note=NOTE_PARAM + (f"; status {res.status.level}" if not res.status.ok else ""),
-                        tolerance=TOL_PARAM[q], cause=CAUSE_PARAM.format(lag=lag),
+                        quantity=q, ours=float(v), thesis=truth, unit=units[q],
+                        note=NOTE_PARAM + (f"; status {res.status.level}" if not res.status.ok else "")
+                        + (NOTE_QUICK_TRIANGLE if quick and exc == "triangle" else ""),
+                        tolerance=TOL_PARAM[q], cause=CAUSE_PARAM.format(lag=lag), extra=extra,
                     ))
     return records
+
+
+@functools.lru_cache(maxsize=4)
+def _triangle_crb(config: str) -> tuple[float, float, float]:
+    b0, a1, a0 = (float(v) for v in triangle_information(config))
+    return b0, a1, a0
 
 
 def true_theta(config: str) -> NDArray[np.float64]:

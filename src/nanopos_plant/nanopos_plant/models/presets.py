@@ -111,8 +111,10 @@ STATED_DEFAULTS: tuple[StatedDefault, ...] = (
                   "assumed, not in the thesis: ch. 3 identifies no hysteresis; a Table 2.1 row moved on"),
     StatedDefault("reproductions.chapter2.PREISACH_LEVELS", 30, "",
                   "assumed, not in the thesis: App. C.3 gives the model, not a discretisation"),
-    StatedDefault("reproductions.chapter5.excitation_trajectory linear_fraction", 0.9, "",
-                  "assumed, not in the thesis: §5.4.2 says 'smoothed triangle'; §2.4.1's 10 % smoothing borrowed"),
+    StatedDefault("reproductions.chapter5.TRIANGLE_LINEAR_FRACTION", 0.99, "",
+                  "assumed, not in the thesis: §5.4.2 says 'smoothed triangle'; 1 % keeps the resonance's harmonics"),
+    StatedDefault("reproductions.chapter5.DAC_EFFECTIVE_BITS", None, "bit",
+                  "assumed, not in the thesis: §4.5.1's effective bits are the ADC's; the ch. 5 DAC is quantised only"),
     StatedDefault("laws.mrac.MracParams.prefilter_order", 3, "",
                   "assumed, not in the thesis: the band-pass order of (6.6) is not printed"),
 )
