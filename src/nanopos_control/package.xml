@@ -15,6 +15,7 @@
   <!-- no rosdep key: the pip name (requirements.txt pins it) -->
   <exec_depend>control</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-yaml</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

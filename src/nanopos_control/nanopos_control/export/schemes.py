@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from nanopos_control import schemes
 from nanopos_control.export.names import EXPORT_SCHEMES
 from nanopos_plant.models.presets import StagePreset, as_preset
 
@@ -186,19 +187,12 @@ def _hysteresis_scheme() -> ExportScheme:
 
 
 def _mrac_scheme() -> ExportScheme:
-    from nanopos_ident.laws.mrac import ModelReferenceAdaptiveControl
-    from nanopos_ident.laws.mrac_settings import MracSettings
-
-    def defaults(preset: StagePreset) -> dict[str, Any]:
-        # the mrac_controller node's defaults (mrac_settings.mrac_defaults, ROS-free): θ_p(0) from the
-        # preset (its no-payload twin), the projection box default_bounds(θ_p(0))
-        from nanopos_ident.laws.mrac_settings import mrac_defaults
-
-        return dataclasses.asdict(mrac_defaults(preset))
-
-    return ExportScheme("mrac", "Indirect model reference adaptive control", "ch. 6, (E.1)-(E.6), (D.5)-(D.6)",
-                        ModelReferenceAdaptiveControl, MracSettings, lambda preset: {}, defaults,
-                        "table_6_1_payload", "mrac_controller")
+    # The MRAC kernel lives in nanopos_ident, which depends on this package: its export scheme is
+    # nanopos_ident's (nanopos_ident.export_scheme), found by dotted path as the registry finds laws.
+    built = schemes.load("nanopos_ident.export_scheme:mrac_export_scheme")()
+    if not isinstance(built, ExportScheme):
+        raise TypeError(f"nanopos_ident.export_scheme.mrac_export_scheme gave {type(built).__name__}")
+    return built
 
 
 # The online estimators of the hysteresis compensator are not exported: these fields only act on them
