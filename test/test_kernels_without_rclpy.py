@@ -60,7 +60,9 @@ USES = {
         import math
         import numpy as np
         from nanopos_plant.models.trajectories import Trajectory
-        from nanopos_plant.trajectory_parameters import TrajectoryPort, build_trajectory
+        from nanopos_plant.trajectory_parameters import TrajectoryPort, build_trajectory, trajectory_specs
+        specs = {spec.name: spec for spec in trajectory_specs()}
+        assert specs["trajectory"].default == "modified_triangle" and "sinusoid" in specs["trajectory"].choices
         values = {"sample_rate_hz": 1e4, "trajectory": "sinusoid", "amplitude_m": 1e-6, "offset_m": 0.0,
                   "filter_cutoff_hz": 0.0, "frequency_hz": 100.0, "phase_rad": 0.0}
         r, _, _ = build_trajectory(values).frame(0, 100)
@@ -205,6 +207,8 @@ def test_the_node_modules_still_offer_the_moved_names() -> None:
     from nanopos_ident.nodes import identifier_node, mrac_controller_node
     from nanopos_plant import parameter_spec, trajectory_parameters
     from nanopos_plant.nodes import common, trajectory_node
+
+    assert trajectory_node.trajectory_specs is trajectory_parameters.trajectory_specs
 
     assert common.ParameterSpec is parameter_spec.ParameterSpec
     assert common.check_value is parameter_spec.check_value

@@ -21,6 +21,7 @@ from nanopos_plant.models.trajectories import (
     Sinusoid,
     Trajectory,
 )
+from nanopos_plant.parameter_spec import ParameterSpec
 
 KINDS = ("modified_triangle", "sinusoid", "filtered_prbs", "filtered_steps", "band_limited_noise", "ramp",
          "constant")
@@ -87,3 +88,37 @@ class TrajectoryPort(Trajectory):
         if len(r):
             self._last = (float(r[-1]), float(v[-1]), float(a[-1]))
         return r, v, a
+
+
+def trajectory_specs() -> list[ParameterSpec]:
+    """The trajectory node's parameters (ROS-free: the node declares them, the tools check names)."""
+    return [
+        ParameterSpec("axis", "x", "axis namespace of the topics", read_only=True, true_text="y"),
+        ParameterSpec("sample_rate_hz", 100e3, "loop sample rate fs (must equal the stage's)", "Hz", 1.0, 10e6,
+                      read_only=True),
+        ParameterSpec("frame_size", 100, "samples per frame N (must equal the stage's)", "samples", 1, 100000,
+                      read_only=True),
+        ParameterSpec("lead_frames", 10, "distributed mode: frames published ahead of the stage's clock",
+                      "frames", 1, 50),
+        ParameterSpec("trajectory", "modified_triangle", "reference signal", choices=KINDS),
+        ParameterSpec("amplitude_m", 1e-6, "amplitude (triangle alpha, sinusoid A, PRBS level, ramp rise)",
+                      "m", 0.0, 1e-3),
+        ParameterSpec("frequency_hz", 80.0, "fundamental frequency (triangle 1/tau_p, sinusoid f)", "Hz",
+                      0.0, 1e6),
+        ParameterSpec("linear_fraction", 0.9, "modified triangle: linear fraction h (§2.11)", "-", 0.0, 1.0),
+        ParameterSpec("derivatives", 2, "modified triangle: continuous derivatives n_d (§2.11)", "", 1, 6),
+        ParameterSpec("offset_m", 0.0, "offset added to r", "m", -1e-3, 1e-3),
+        ParameterSpec("phase_rad", 0.0, "sinusoid phase", "rad", -10.0, 10.0),
+        ParameterSpec("bit_rate_hz", 40.0, "filtered PRBS bit rate (§2.4.1: 40 Hz)", "Hz", 1e-3, 1e7),
+        ParameterSpec("n_bits", 5, "filtered PRBS register length (§2.4.1: 5 bits)", "", 2, 20),
+        ParameterSpec("filter_cutoff_hz", 10.0, "Butterworth cut-off of the PRBS/steps (§2.4.1: 10 Hz); "
+                      "0 = unfiltered", "Hz", 0.0, 5e6),
+        ParameterSpec("filter_order", 2, "Butterworth order of the PRBS/steps filter", "", 1, 8),
+        ParameterSpec("levels_m", [0.0, 1e-6], "filtered steps: the levels", "m", -1e-3, 1e-3),
+        ParameterSpec("dwell_s", 0.01, "filtered steps: time at each level", "s", 1e-9, 1e6),
+        ParameterSpec("rms_m", 1e-7, "band-limited noise: rms", "m", 0.0, 1e-3),
+        ParameterSpec("bandwidth_hz", 1e3, "band-limited noise: bandwidth", "Hz", 1e-3, 5e6),
+        ParameterSpec("seed", 0, "band-limited noise: seed", "", 0, 2**31 - 1),
+        ParameterSpec("ramp_duration_s", 0.01, "ramp: rise time from offset to offset + amplitude", "s",
+                      1e-9, 1e6),
+    ]
