@@ -56,3 +56,32 @@ def test_preisach_stage_mismatch_and_figure_2_5(tmp_path: pathlib.Path) -> None:
     assert 30.0 < recs["error_reduction"].ours < 95.0
     path = chapter2.figure_2_5(str(tmp_path / "fig_2_5.png"), quick=True)
     assert pathlib.Path(path).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_preisach_sine_forgetting_makes_the_adaptive_compensation_erratic_issue_24_2() -> None:
+    """Issue 24 item 2 on its own case (4 µm, 3 Hz sine, Preisach stage): with the law's default κ_f = 2 1/s
+    the estimates follow the staircase within each period and the per-period error wanders above the frozen
+    start set's; with the thesis' RLS κ_f (PREISACH_FORGETTING_RATE, §5.4.3) it settles. What is left of the gap
+    to the frozen set is the least-squares estimate itself: frozen at the final estimates, the error is the same."""
+    um = 1e-6
+    fixed, _ = chapter2.preisach_sine_errors(adapt=False, periods=6)
+    fast, _ = chapter2.preisach_sine_errors(forgetting_rate=2.0, periods=6)
+    slow, est = chapter2.preisach_sine_errors(forgetting_rate=chapter2.PREISACH_FORGETTING_RATE, periods=6)
+    stationary = slice(3, None)  # periods 4–6: past the start-up transient of P(0) (periods 1–3 measured: 0.62,
+    # 0.22, 0.17 µm with κ_f = 0.25)
+    # the break as seen: fast forgetting is worse than the frozen set in the stationary periods, by more
+    # than the frozen set's own spread (≤ 1 nm once stationary: the staircase repeats each period)
+    assert max(fast[stationary]) > max(fixed[stationary]) + 0.02 * um
+    # after the fix the per-period error is steady: spread under 5 % of the error (fast: > 40 %)
+    spread = max(slow[stationary]) - min(slow[stationary])
+    assert spread < 0.05 * max(slow[stationary]) < max(fast[stationary]) - min(fast[stationary])
+    assert max(slow[stationary]) < max(fast[stationary])
+    from nanopos_plant.models.hysteresis import ColemanHodgdonParams
+
+    final = ColemanHodgdonParams(est["alpha"], est["beta"], est["gamma"], linear_gain=est["gain"])
+    frozen, _ = chapter2.preisach_sine_errors(adapt=False, start=final, periods=3)
+    # the remaining gap is the CH least-squares fit of the staircase, not the adaptation's dynamics:
+    # the final estimates frozen do within 10 % what the adapting law does (the estimates still move
+    # ~1 %/period, §2.7 caps η̂_h, so not exactly)
+    assert frozen[-1] == pytest.approx(slow[-1], rel=0.10)

@@ -32,7 +32,7 @@ from nanopos_plant.models.hysteresis import (
 from nanopos_plant.models.preisach import Preisach, PreisachParams, fit_to_coleman_hodgdon
 from nanopos_plant.models.presets import get_preset
 from nanopos_plant.models.stage import InputNonlinearity, SimulatedStage
-from nanopos_plant.models.trajectories import FilteredPRBS, ModifiedTriangle, Trajectory
+from nanopos_plant.models.trajectories import FilteredPRBS, ModifiedTriangle, Sinusoid, Trajectory
 from nanopos_plant.reproduction import ReproductionRecord
 
 PRESET = "table_2_1"
@@ -117,13 +117,16 @@ def run_feedforward(
     start: ColemanHodgdonParams | None = None,
     adapt: bool = True,
     seed: int = 2,
+    forgetting_rate: float | None = None,
 ) -> FeedforwardRun:
-    """Feed-forward only (as §2.4.1): linear (2.9) or compensated (2.11), estimators online."""
+    """Feed-forward only (as §2.4.1): linear (2.9) or compensated (2.11), estimators online.
+    `forgetting_rate` (κ_f of (D.3), 1/s) replaces the law's default when given."""
     stage = SimulatedStage(PRESET, seed=seed, input_nonlinearities=[hysteresis])
     fs = stage.sample_rate_hz
     init = start if start is not None else table_2_1_params(START_SET).with_linear_gain(stage_gain())
+    settings: dict[str, object] = {} if forgetting_rate is None else {"forgetting_rate": forgetting_rate}
     params = HysteresisCompensationParams.from_hysteresis(
-        init, compensate=compensate, adapt_hysteresis=adapt, adapt_gain=adapt
+        init, compensate=compensate, adapt_hysteresis=adapt, adapt_gain=adapt, **settings
     )
     law = HysteresisCompensation(params, fs)
     loop = ClosedLoop(stage, trajectory(row, fs), feedforward=[law], frame_size=1000)
@@ -145,6 +148,14 @@ def ch_stage(table_set: str) -> ColemanHodgdon:
 PREISACH_LEVELS = 30
 _PREISACH_CACHE: dict[float, PreisachParams] = {}
 
+# source: §5.4.3 — chapter 2 states no κ_f for its RLS; for the RLS of chapter 5 the thesis found κ_f = 0.25 1/s
+# the largest that kept ||P|| from growing excessively, and (§5.5) that κ_f changes only the transient and the
+# variance, not the asymptotic mean. On the Preisach stage the law's default 2 1/s (a 0.5 s memory, 1.5 periods of
+# the slowest row) lets θ̂ follow the staircase within each period (the CH fit of a staircase depends on which part
+# of the loop is in the window) and the compensator becomes erratic (test_reproduce_ch2, experiment in
+# docs/reproduction_tolerances.md); 0.25 1/s averages over ≥ 8 periods.
+PREISACH_FORGETTING_RATE = 0.25
+
 
 def preisach_params(amplitude: float) -> PreisachParams:
     """A 30-level Preisach plane fitted (C.7) to the 5.0 µm @ 5.0 Hz Coleman–Hodgdon set with
@@ -156,6 +167,26 @@ def preisach_params(amplitude: float) -> PreisachParams:
     return _PREISACH_CACHE[amplitude]
 
 
+def preisach_sine_errors(
+    amplitude: float = 4.0 * UM, frequency_hz: float = 3.0, periods: int = 5, adapt: bool = True,
+    forgetting_rate: float | None = None, start: ColemanHodgdonParams | None = None, seed: int = 2,
+) -> tuple[list[float], dict[str, float]]:
+    """Max |r − w| (m) of each period of a sine on the Preisach stage fitted for `amplitude`, CH compensation
+    from `start` (default the 5.0 µm @ 5.0 Hz set), and the final estimates: the case of issue 24 item 2."""
+    stage = SimulatedStage(PRESET, seed=seed, input_nonlinearities=[Preisach(preisach_params(amplitude))])
+    fs = stage.sample_rate_hz
+    init = start if start is not None else table_2_1_params(START_SET).with_linear_gain(stage_gain())
+    settings: dict[str, object] = {} if forgetting_rate is None else {"forgetting_rate": forgetting_rate}
+    params = HysteresisCompensationParams.from_hysteresis(
+        init, compensate=True, adapt_hysteresis=adapt, adapt_gain=adapt, **settings
+    )
+    law = HysteresisCompensation(params, fs)
+    loop = ClosedLoop(stage, Sinusoid(amplitude, frequency_hz, fs), feedforward=[law], frame_size=1000)
+    n = int(round(fs / frequency_hz))
+    errors = [float(np.max(np.abs(loop.run(n).error))) for _ in range(periods)]
+    return errors, law.estimates()
+
+
 def _periods(row: Row, quick: bool) -> int:
     if row.table_set == "filtered_prbs":
         return 2 if quick else 4
@@ -163,13 +194,14 @@ def _periods(row: Row, quick: bool) -> int:
 
 
 def _table_2_2_rows(
-    rows: tuple[Row, ...], make_stage: Callable[[Row], InputNonlinearity], table: str, quick: bool, note: str
+    rows: tuple[Row, ...], make_stage: Callable[[Row], InputNonlinearity], table: str, quick: bool, note: str,
+    forgetting_rate: float | None = None,
 ) -> list[ReproductionRecord]:
     records: list[ReproductionRecord] = []
     for row in rows:
         n_per = _periods(row, quick)
-        lin = run_feedforward(make_stage(row), row, compensate=False, periods=n_per)
-        hc = run_feedforward(make_stage(row), row, compensate=True, periods=n_per)
+        lin = run_feedforward(make_stage(row), row, compensate=False, periods=n_per, forgetting_rate=forgetting_rate)
+        hc = run_feedforward(make_stage(row), row, compensate=True, periods=n_per, forgetting_rate=forgetting_rate)
         reduction = 100.0 * (1.0 - hc.max_error / lin.max_error)  # 100 (1 − e_h/e_l), §2.4.2
         th = THESIS_2_2[row.label]
         extra: dict[str, Any] = {"estimates_compensated": hc.estimates, "gain_linear": lin.estimates["gain"],
@@ -206,6 +238,23 @@ def _table_2_2_rows(
             other = ("the Preisach stage is a deliberately mismatched actuator (fitted to the 5 µm CH set, not to "
                      "this row or to the thesis' actuator): it shows compensation under mismatch, not the "
                      "thesis' numbers")
+            # the same compensation frozen at the start set (the set the plane was fitted to): what adaptation
+            # must at least match (issue 24 item 2)
+            fixed = run_feedforward(make_stage(row), row, compensate=True, periods=n_per, adapt=False)
+            reduction_fixed = 100.0 * (1.0 - fixed.max_error / lin.max_error)
+            extra["abs_error_fixed"] = fixed.max_error
+            extra["forgetting_rate"] = forgetting_rate
+            fixed_note = (f"{note}; {size}; compensation frozen at the {START_SET} set (the plane's fit), "
+                          "estimators off")
+            reduction_note = (f"{note}; {size}; adaptive CH compensation {100 * (1 - hc.max_error / lin.max_error):.0f} "
+                              f"% (frozen {START_SET} set {reduction_fixed:.0f} %) beside the thesis' "
+                              f"{th[4]:g} % on its real actuator (Table 2.2: 90–94 % on the triangles)")
+            records += [
+                ReproductionRecord(table, row.label, "abs_error_fixed_parameters", fixed.max_error, None, "m",
+                                   fixed_note, not_comparable="the thesis has no fixed-parameter run of this row"),
+                ReproductionRecord(table, row.label, "error_reduction_fixed_parameters", reduction_fixed, th[4],
+                                   "%", fixed_note, not_comparable=other),
+            ]
             records += [
                 ReproductionRecord(table, row.label, q, value, thesis, unit, f"{note}; {size}",
                                    extra=extra if q == "abs_error_linear" else {}, not_comparable=other)
@@ -216,6 +265,9 @@ def _table_2_2_rows(
                     ("rel_error_compensated", hc.relative_error, th[3], "%"),
                     ("error_reduction", reduction, th[4], "%"))
             ]
+            if table != "2.2":
+                records[-1] = ReproductionRecord(table, row.label, "error_reduction", reduction, th[4], "%",
+                                                 reduction_note, not_comparable=other)
     return records
 
 
@@ -232,7 +284,7 @@ def table_2_2_preisach(quick: bool = True) -> list[ReproductionRecord]:
     note = ("Preisach stage (30 levels over ±1.1 A/K, fitted to the 5 µm CH set): CH compensation under "
             "model mismatch")
     return _table_2_2_rows(rows, lambda row: Preisach(preisach_params(row.amplitude)), "2.2-preisach",
-                           quick, note)
+                           quick, note, forgetting_rate=PREISACH_FORGETTING_RATE)
 
 
 def table_2_3(quick: bool = True) -> list[ReproductionRecord]:
