@@ -246,7 +246,8 @@ def _table_2_2_rows(
             extra["forgetting_rate"] = forgetting_rate
             fixed_note = (f"{note}; {size}; compensation frozen at the {START_SET} set (the plane's fit), "
                           "estimators off")
-            reduction_note = (f"{note}; {size}; adaptive CH compensation {reduction:.0f} % (frozen {START_SET} set {reduction_fixed:.0f} %) beside the thesis' "
+            reduction_note = (f"{note}; {size}; adaptive CH compensation {reduction:.0f} % (frozen {START_SET} set "
+                              f"{reduction_fixed:.0f} %) beside the thesis' "
                               f"{th[4]:g} % on its real actuator (Table 2.2: 90–94 % on the triangles)")
             records += [
                 ReproductionRecord(table, row.label, "abs_error_fixed_parameters", fixed.max_error, None, "m",
