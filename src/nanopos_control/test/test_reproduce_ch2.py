@@ -54,34 +54,40 @@ def test_preisach_stage_mismatch_and_figure_2_5(tmp_path: pathlib.Path) -> None:
     recs = _by_quantity(records, "2.5 µm @ 5.0 Hz")
     # mismatch: compensation still helps (thesis PRBS case: 59 %), but less than on the CH stage
     assert 30.0 < recs["error_reduction"].ours < 95.0
+    # the reduction is reported beside the thesis' 90–94 %, with the frozen start set's beside it
+    assert "90–94 %" in recs["error_reduction"].note and recs["error_reduction"].thesis == 92.0
+    fixed = recs["abs_error_fixed_parameters"]
+    assert status(fixed) == "not comparable" and fixed.ours > 0
+    assert recs["error_reduction_fixed_parameters"].ours == pytest.approx(
+        100.0 * (1.0 - fixed.ours / recs["abs_error_linear"].ours))
+    # issue 24 item 2, not closed on this row: the adaptive error is 0.071 µm against the frozen set's
+    # 0.0645 µm (+10 %, measured); it must not get worse than that (15 %: the measured gap plus margin)
+    assert recs["abs_error_compensated"].ours < 1.15 * fixed.ours
     path = chapter2.figure_2_5(str(tmp_path / "fig_2_5.png"), quick=True)
     assert pathlib.Path(path).stat().st_size > 10_000
 
 
 @pytest.mark.slow
-def test_preisach_sine_forgetting_makes_the_adaptive_compensation_erratic_issue_24_2() -> None:
-    """Issue 24 item 2 on its own case (4 µm, 3 Hz sine, Preisach stage): with the law's default κ_f = 2 1/s
-    the estimates follow the staircase within each period and the per-period error wanders above the frozen
-    start set's; with the thesis' RLS κ_f (PREISACH_FORGETTING_RATE, §5.4.3) it settles. What is left of the gap
-    to the frozen set is the least-squares estimate itself: frozen at the final estimates, the error is the same."""
+def test_preisach_sine_differenced_udot_makes_the_adaptive_compensation_erratic_issue_24_2() -> None:
+    """Issue 24 item 2 on its own case (4 µm, 3 Hz sine, Preisach stage, start at the 5 µm set). With u̇ of the
+    regressor the difference of the applied u_a (the law's default), each parameter update's jump of u_a enters
+    the regressor: θ̂ leaves §2.2.1 (rejected updates) and the per-period error wanders above the frozen set's.
+    With the analytic u̇ of §2.5 (the chapter's PREISACH_ESTIMATOR) no update is rejected and the stationary error
+    is at most the frozen set's."""
     um = 1e-6
+    stationary = slice(3, None)  # periods 4–6: past the start-up transient of P(0) (period 1: 0.44–0.62 µm)
     fixed, _ = chapter2.preisach_sine_errors(adapt=False, periods=6)
-    fast, _ = chapter2.preisach_sine_errors(forgetting_rate=2.0, periods=6)
-    slow, est = chapter2.preisach_sine_errors(forgetting_rate=chapter2.PREISACH_FORGETTING_RATE, periods=6)
-    stationary = slice(3, None)  # periods 4–6: past the start-up transient of P(0) (periods 1–3 measured: 0.62,
-    # 0.22, 0.17 µm with κ_f = 0.25)
-    # the break as seen: fast forgetting is worse than the frozen set in the stationary periods, by more
-    # than the frozen set's own spread (≤ 1 nm once stationary: the staircase repeats each period)
-    assert max(fast[stationary]) > max(fixed[stationary]) + 0.02 * um
-    # after the fix the per-period error is steady: spread under 5 % of the error (fast: > 40 %)
-    spread = max(slow[stationary]) - min(slow[stationary])
-    assert spread < 0.05 * max(slow[stationary]) < max(fast[stationary]) - min(fast[stationary])
-    assert max(slow[stationary]) < max(fast[stationary])
-    from nanopos_plant.models.hysteresis import ColemanHodgdonParams
-
-    final = ColemanHodgdonParams(est["alpha"], est["beta"], est["gamma"], linear_gain=est["gain"])
-    frozen, _ = chapter2.preisach_sine_errors(adapt=False, start=final, periods=3)
-    # the remaining gap is the CH least-squares fit of the staircase, not the adaptation's dynamics:
-    # the final estimates frozen do within 10 % what the adapting law does (the estimates still move
-    # ~1 %/period, §2.7 caps η̂_h, so not exactly)
-    assert frozen[-1] == pytest.approx(slow[-1], rel=0.10)
+    diff, est_diff = chapter2.preisach_sine_errors(estimator={"voltage_derivative": "difference"}, periods=6)
+    fixed_err = max(fixed[stationary])
+    # the break as seen (measured 0.20–0.38 µm against 0.174 µm); 0.02 µm is over ten times the frozen
+    # set's own period-to-period spread (the staircase repeats each period: < 2 nm)
+    assert max(fixed[stationary]) - min(fixed[stationary]) < 0.002 * um
+    assert max(diff[stationary]) > fixed_err + 0.02 * um
+    assert est_diff["rejected_updates"] > 1000  # θ̂ outside β < γ/α ≤ 2β (§2.2.1) over thousands of samples
+    ana, est_ana = chapter2.preisach_sine_errors(estimator=chapter2.PREISACH_ESTIMATOR, periods=6)
+    assert chapter2.PREISACH_ESTIMATOR["voltage_derivative"] == "analytic"
+    assert est_ana["rejected_updates"] == 0
+    # at least as good as the frozen set, to its own spread (measured 0.155–0.159 µm against 0.174 µm)
+    assert max(ana[stationary]) <= fixed_err + 0.002 * um
+    # and steady: period-to-period spread under 5 % (difference: ~90 %)
+    assert max(ana[stationary]) - min(ana[stationary]) < 0.05 * max(ana[stationary])
