@@ -89,6 +89,8 @@ CASES: dict[str, tuple[list[Proc], list[tuple[str, str, str]]]] = {
               "-p", "feedforward_controller:linear_gain:=4.0e-08"),
         _alone("nanopos_control", "pi_controller", *APART),
         _alone("nanopos_control", "rc_controller", *APART, "-p", "delay_filter:=thiran"),
+        # the generic node with a scheme other than its default: `scheme` (read-only) must round-trip too
+        _alone("nanopos_control", "law_controller", *APART, "-p", "scheme:=ppf"),
         _alone("nanopos_ident", "mrac_controller", *APART, "-p", "alpha0:=1.0e-05",
                "-p", "controller_update_samples:=20"),
         # start_delay_s: it waits (serving its parameters) instead of playing the bag and exiting

@@ -65,7 +65,7 @@ from nanopos_msgs.msg import ActuationFrame, ControllerLaw, ReferenceFrame, Stag
 from nanopos_plant import frame_checks
 from nanopos_plant.models.presets import get_preset
 from nanopos_plant.models.samples import ReferenceSample, StageSample
-from nanopos_plant.nodes import frames, topics
+from nanopos_plant.nodes import frames, startup, topics
 from nanopos_plant.nodes.common import (
     STATUS_ERROR,
     STATUS_OK,
@@ -573,9 +573,12 @@ class ControllerNode(NanoposNode):
             wait.destroy()
             summary = (f"lockstep: answered {self._answered} samples, {self._pipelined} of them pipelined "
                        "(C x + D r ready before y_k)")
-            if context.ok():
+            # After a signal rclpy's own handler shuts the context down from its thread, maybe between a
+            # context.ok() and the log call ("Failed to publish log message to rosout: publisher's context
+            # is invalid", seen in a fresh-clone run): then the line goes to stderr, not through /rosout.
+            if context.ok() and not startup.signal_received():
                 self.get_logger().info(summary)
-            else:  # shut down by a signal: the logger's /rosout publisher is gone with the context
+            else:
                 print(f"[{self.get_name()}]: {summary}", file=sys.stderr, flush=True)
         return 0
 
