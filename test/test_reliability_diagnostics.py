@@ -81,8 +81,10 @@ def test_every_node_of_a_composed_loop_publishes_its_status_at_about_1_hz(ros_se
         error = ros_session.wait_until(lambda: [r for r in listener.since(start) if r[1] == "/stage" and r[2] == 2],
                                        20, 0.2)
         assert error and "non-finite measurement" in error[0][3], error
-        others = [r for r in listener.since(start) if r[1] != "/stage"]
-        assert others and all(r[2] == 0 for r in others)
+        # the other nodes report at ~1 Hz: the stage's ERROR can come before any of theirs since `start`
+        # (seen in a fresh-clone run: none yet when the error arrived), so wait for theirs too
+        others = ros_session.wait_until(lambda: [r for r in listener.since(start) if r[1] != "/stage"], 10, 0.2)
+        assert others and all(r[2] == 0 for r in others), others
         assert _request(listener, "fault_clear").accepted
         start = time.monotonic()
         assert ros_session.wait_until(lambda: [r for r in listener.since(start) if r[1] == "/stage" and r[2] == 0],
