@@ -15,6 +15,7 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
+from nanopos_plant.compiled import W_R, CompiledForm, lti_data, lti_index, lti_state_slice, lti_step, w_index
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 
@@ -127,6 +128,22 @@ class LinearControlLaw(ABC):
         output = float(c[0] @ self._state + d[0] @ inputs)
         self._state = a @ self._state + b @ inputs
         return output
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """The compiled face of `step` (nanopos_plant.compiled): the dense LTI step on
+        (A, B, C, D, x) of `discrete_matrices()`; `store()` hands x back to `state`."""
+        self.complete_step()
+        self._prepared = None
+        a, b, c, d = self._discrete()
+        n, m = int(a.shape[0]), 1 + len(self.measurement_channels)
+        columns = [W_R] + [w_index(name) for name in self.measurement_channels]
+        data = lti_data(a, b, c, d, self._state)
+        where = lti_state_slice(n, m)
+
+        def store() -> None:
+            self._state = data[where].copy()
+
+        return CompiledForm(lti_step, data, lti_index(n, columns), store)
 
     # -- the pipelined step (distributed lockstep: y_k comes from another process) ---------------
     # u_k = C x_k + D [r_k, y_k] is computed in three parts so that only one multiply-add per
