@@ -7,7 +7,7 @@ import pytest
 
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams
 from nanopos_control.laws.integral_force_feedback import IntegralForceFeedback, IntegralForceFeedbackParams
-from nanopos_plant.compiled import CompiledForm, LAW_INPUTS, law_inputs, run_law
+from nanopos_plant.compiled import LAW_INPUTS, CompiledForm, law_inputs, run_law
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 FS = 100e3
@@ -24,14 +24,14 @@ def compare(make, n: int = 500) -> None:
     """Python step vs compiled form from the same (non-zero) state: outputs to rounding, same state."""
     py, co = make(), make()
     refs, meas = random_samples(n, 1)
-    for r, y in zip(refs[:50], meas[:50]):  # reach a non-zero state, identical in both
+    for r, y in zip(refs[:50], meas[:50], strict=True):  # reach a non-zero state, identical in both
         py.step(r, y)
         co.step(r, y)
     refs, meas = random_samples(n, 2)
-    u_py = np.array([py.step(r, y) for r, y in zip(refs, meas)])
+    u_py = np.array([py.step(r, y) for r, y in zip(refs, meas, strict=True)])
     form = co.compiled_form(n)
     assert isinstance(form, CompiledForm)
-    w = np.array([law_inputs(r, y) for r, y in zip(refs, meas)])
+    w = np.array([law_inputs(r, y) for r, y in zip(refs, meas, strict=True)])
     assert w.shape == (n, len(LAW_INPUTS))
     u_co = run_law(form, w)
     scale = np.max(np.abs(u_py))
