@@ -70,7 +70,8 @@ class PythonGain:
 
 
 class SteppedIntegral(DampingIntegral):
-    """A LinearControlLaw subclass with its own step: must not be fused."""
+    """A LinearControlLaw subclass with its own step and no compiled_form of its own: must not be
+    fused (the base's LTI form would not be what its step does)."""
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
         return super().step(reference, measurement)
@@ -237,6 +238,7 @@ class Port:
 
     def __init__(self, law: LinearControlLaw) -> None:
         self.law, self.step, self.reset = law, law.step, law.reset
+        self.compiled_form = law.compiled_form  # the contract: the port offers its law's form
         self.sample_rate_hz, self.measurement_channels = law.sample_rate_hz, law.measurement_channels
 
 
@@ -336,15 +338,16 @@ def test_run_writes_the_frames_of_run_frame() -> None:
 
 def test_packed_matrices_are_reused_until_a_law_or_the_stage_changes() -> None:
     loop = _loop(True, frame_size=50)
+    law = loop.feedback[0]
     loop.run_frame()
     runner = loop._fused
-    laws, stage = runner._laws, runner._stage
+    form, stage = law.compiled_form(1), runner._stage
     loop.run_frame()
-    assert runner._laws is laws and runner._stage is stage  # nothing changed: nothing re-packed
-    loop.schedule(partial(loop.feedback[0].set_params, DampingIntegralParams(4e4 / UM, 2150.0)))
+    assert law.compiled_form(1) is form and runner._stage is stage  # nothing changed: nothing re-packed
+    loop.schedule(partial(law.set_params, DampingIntegralParams(4e4 / UM, 2150.0)))
     loop.run_frame()
-    assert runner._laws is not laws and runner._stage is stage
-    laws = runner._laws
+    assert law.compiled_form(1) is not form and runner._stage is stage
+    form = law.compiled_form(1)
     loop.schedule(lambda: loop.stage.set_filter(2, 3000.0, which="reconstruction"))
     loop.run_frame()
-    assert runner._laws is laws and runner._stage is not stage
+    assert law.compiled_form(1) is form and runner._stage is not stage

@@ -31,11 +31,19 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.typed import List
 from numpy.typing import NDArray
 
+from nanopos_plant.compiled import (
+    LAW_FUNCTION,
+    CompiledForm,
+    compiled_form,
+    no_compiled_form_reason,
+    zero_law_step,
+)
 from nanopos_plant.models.hysteresis import ColemanHodgdon
-from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, StageSample
+from nanopos_plant.models.samples import StageSample
 from nanopos_plant.models.signal_chain import OUT
 from nanopos_plant.models.stage import SimulatedStage
 
@@ -48,9 +56,9 @@ IntArray = NDArray[np.int64]
 # rows of the stage output matrix read at every sample, in the kernel's order
 _MEAS_ROWS = [OUT[name] for name in
               ("adc_displacement", "adc_force", "charge", "shunt_voltage", "applied_voltage", "true_displacement")]
-_CHANNEL_INDEX = {name: i + 1 for i, name in enumerate(MEASUREMENT_CHANNELS)}  # law input 0 is r
-_N_LAW_INPUTS = 1 + len(MEASUREMENT_CHANNELS)
-_ZERO = np.zeros(1)  # noise of an absent force ADC (never read)
+_ZERO = np.zeros(1)  # noise of an absent force ADC, data of the empty law slot (never read)
+_ZERO_INDEX = np.zeros(1, dtype=np.int64)
+MAX_LAWS = 4  # law slots of the compiled frame (feed-forward + feedback); more run on the Python path
 # rows of the kernel's output array (same order as the Python path's record)
 ROWS = ("u_ff", "u", "u_dac", "applied_voltage", "displacement", "true_displacement", "force_voltage",
         "charge", "shunt_voltage")
@@ -75,10 +83,10 @@ def _convert(v: float, lsb: float, lo: float, hi: float, limit: float, noise: fl
 
 @njit(cache=True)
 def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
-    r: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray, meas: FloatArray, meas_c: FloatArray,
-    rows: FloatArray, sc: FloatArray, flags: IntArray, n_dac: FloatArray, n_adc: FloatArray,
-    n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray, ch: FloatArray,
-    lab: FloatArray, lcd: FloatArray, lx: FloatArray, lstart: IntArray, out: FloatArray,
+    r: FloatArray, rdot: FloatArray, rddot: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray,
+    meas: FloatArray, meas_c: FloatArray, rows: FloatArray, sc: FloatArray, flags: IntArray, n_dac: FloatArray,
+    n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray, ch: FloatArray,
+    law_steps: Any, law_data: Any, law_index: Any, out: FloatArray,
 ) -> None:
     """Step the stage and the laws over len(r) samples; state arrays are updated in place.
 
@@ -90,8 +98,9 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     output column, saturations DAC, ADC, force ADC, amplifier (incremented)]; noise: n_dac, n_w,
     n_f per sample, n_adc, n_fadc per conversion (one fewer with a cached y_k0, whose conversion is
     done); ext rows = d_u, d_w; ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: the
-    block-diagonal system lab = [A B], lcd = [C D] on [x; r, MEASUREMENT_CHANNELS], law j owning
-    states lstart[j]:lstart[j+1]. Sample i goes to column flags[6] + i of out (rows of ROWS).
+    compiled forms (nanopos_plant.compiled) of the first flags[11] (at most MAX_LAWS) entries of
+    the typed lists law_steps, law_data, law_index (a list holds at least one entry), each stepped
+    once per sample with w = LAW_INPUTS. Sample i goes to column flags[6] + i of out (rows of ROWS).
     """
     n = r.shape[0]
     ns = flags[0]
@@ -105,19 +114,25 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     inv_amp = sc[1]
     inv_sen = sc[2]
     u_prev = sc[3]
-    n_laws = lstart.shape[0] - 1
-    n_lx = lx.shape[0]
+    n_laws = flags[11]
+    # the law slots as locals: an indirect call each, no list access per sample (unused: slot 0)
+    f0, d0, i0 = law_steps[0], law_data[0], law_index[0]
+    j1 = 1 if n_laws > 1 else 0
+    f1, d1, i1 = law_steps[j1], law_data[j1], law_index[j1]
+    j2 = 2 if n_laws > 2 else 0
+    f2, d2, i2 = law_steps[j2], law_data[j2], law_index[j2]
+    j3 = 3 if n_laws > 3 else 0
+    f3, d3, i3 = law_steps[j3], law_data[j3], law_index[j3]
     n_ch = ch.shape[0]
     off = flags[4]  # ADC noise index = i - off
     xnext = np.empty(ns)
-    lxnext = np.empty(n_lx)
-    w = np.empty(7)
+    w = np.empty(9)  # LAW_INPUTS: r, rdot, rddot, MEASUREMENT_CHANNELS
     y = np.empty(6)
     for i in range(n):
         # 1. y_k = stage.measure()
         if i == 0 and flags[4] != 0:
             for j in range(6):
-                w[j + 1] = sc[4 + j]
+                w[j + 3] = sc[4 + j]
         else:
             rows_t = meas_c if clamped else meas
             for j in range(6):
@@ -128,48 +143,40 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
                     y[j] += rows_t[q, j] * xq
             v, s = _convert(y[0], sc[14], sc[15], sc[16], sc[17], n_adc[i - off])
             flags[8] += s
-            w[1] = v * inv_sen  # displacement, m
+            w[3] = v * inv_sen  # displacement, m
             if has_fadc:
                 v, s = _convert(y[1], sc[18], sc[19], sc[20], sc[21], n_fadc[i - off])
                 flags[9] += s
-                w[2] = v
+                w[4] = v
             else:
-                w[2] = y[1]
-            w[3] = y[2]
-            w[4] = y[3]
-            w[5] = y[4]
-            w[6] = y[5]
+                w[4] = y[1]
+            w[5] = y[2]
+            w[6] = y[3]
+            w[7] = y[4]
+            w[8] = y[5]
         # 2. r_k;  3.-4. the laws: u_ff = sum of feed-forward, u = u_ff + sum of feedback
         w[0] = r[i]
+        w[1] = rdot[i]
+        w[2] = rddot[i]
         u_ff = 0.0
         u = 0.0
         for j in range(n_laws):
             if j == n_ff:
                 u = u_ff
-            s0 = lstart[j]
-            s1 = lstart[j + 1]
-            cx = 0.0
-            for q in range(s0, s1):
-                cx += lcd[j, q] * lx[q]
-            dw = 0.0
-            for q in range(7):
-                dw += lcd[j, n_lx + q] * w[q]
-            if j < n_ff:
-                u_ff += cx + dw
+            if j == 0:
+                v_law = f0(d0, i0, w)
+            elif j == 1:
+                v_law = f1(d1, i1, w)
+            elif j == 2:
+                v_law = f2(d2, i2, w)
             else:
-                u += cx + dw
-            for p in range(s0, s1):
-                ax = 0.0
-                for q in range(s0, s1):
-                    ax += lab[p, q] * lx[q]
-                bw = 0.0
-                for q in range(7):
-                    bw += lab[p, n_lx + q] * w[q]
-                lxnext[p] = ax + bw
+                v_law = f3(d3, i3, w)
+            if j < n_ff:
+                u_ff += v_law
+            else:
+                u += v_law
         if n_laws == n_ff:
             u = u_ff
-        for q in range(n_lx):
-            lx[q] = lxnext[q]
         if delay:
             u_dac = u_prev
             u_prev = u
@@ -233,12 +240,12 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
         out[0, k] = u_ff
         out[1, k] = u
         out[2, k] = u_dac
-        out[3, k] = w[5]
-        out[4, k] = w[1]
-        out[5, k] = w[6]
-        out[6, k] = w[2]
-        out[7, k] = w[3]
-        out[8, k] = w[4]
+        out[3, k] = w[7]
+        out[4, k] = w[3]
+        out[5, k] = w[8]
+        out[6, k] = w[4]
+        out[7, k] = w[5]
+        out[8, k] = w[6]
     sc[3] = u_prev
     flags[1] = 1 if clamped else 0
 
@@ -246,41 +253,10 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
 # ------------------------------------------------------------------------------------------
 # which elements have a compiled form
 # ------------------------------------------------------------------------------------------
-def _linear_law_base(law: Any) -> type | None:
-    """The class that defines `discrete_matrices` when `step` is that class's own (not overridden)."""
-    for cls in type(law).__mro__:
-        if "discrete_matrices" in vars(cls):
-            return cls if getattr(type(law), "step", None) is getattr(cls, "step", False) else None
-    return None
-
-
-def linear_target(law: Any) -> Any:
-    """The LinearControlLaw that `law` steps: the law itself, or — for a port whose `step` is the
-    bound base step of a LinearControlLaw (e.g. a node's law port) — that law; None otherwise."""
-    if _linear_law_base(law) is not None:
-        return law
-    step = getattr(law, "step", None)
-    target = getattr(step, "__self__", None)
-    if target is None or target is law:
-        return None
-    base = _linear_law_base(target)
-    if base is None or getattr(step, "__func__", None) is not getattr(base, "step", False):
-        return None
-    return target
-
-
 def law_unsupported_reason(law: Any) -> str | None:
-    """Why `law` has no compiled form (None when it has one: a LinearControlLaw with the base step,
-    or a port that steps one)."""
-    target = linear_target(law)
-    if target is None:
-        return f"{type(law).__name__} is not a LinearControlLaw stepped by its discrete matrices"
-    if not isinstance(getattr(target, "state", None), np.ndarray):
-        return f"{type(target).__name__} has no discrete state vector"
-    unknown = [c for c in target.measurement_channels if c not in _CHANNEL_INDEX]
-    if unknown:
-        return f"{type(target).__name__} reads unknown channel(s) {unknown}"
-    return None
+    """Why `law` has no compiled form now (None when `law.compiled_form(n)` gives one): the
+    contract of nanopos_plant.compiled, nothing else is inspected."""
+    return no_compiled_form_reason(law)
 
 
 def fused_stage(stage: Any) -> SimulatedStage | None:
@@ -304,61 +280,32 @@ def unsupported_reason(loop: ClosedLoop) -> str | None:
     for nl in stage.kernel_view().nonlinearities:
         if type(nl) is not ColemanHodgdon:
             return f"input non-linearity {type(nl).__name__} has no compiled form (only Coleman-Hodgdon)"
-    for law in loop.feedforward + loop.feedback:
+    laws = loop.feedforward + loop.feedback
+    if len(laws) > MAX_LAWS:
+        return f"{len(laws)} laws: the compiled frame steps at most {MAX_LAWS}"
+    for law in laws:
         reason = law_unsupported_reason(law)
         if reason is not None:
             return reason
     return None
 
 
+def _law_forms(laws: Sequence[Any], n: int) -> list[CompiledForm] | None:
+    """The compiled forms of `laws` for a frame of n samples, or None if one has none now."""
+    if len(laws) > MAX_LAWS:
+        return None
+    forms = []
+    for law in laws:
+        form = compiled_form(law, n)
+        if form is None:
+            return None
+        forms.append(form)
+    return forms
+
+
 # ------------------------------------------------------------------------------------------
 # the frame runner
 # ------------------------------------------------------------------------------------------
-@dataclass
-class _LawPlan:
-    """The loop's laws as one block-diagonal system on [r, MEASUREMENT_CHANNELS] (rebuilt on change)."""
-
-    key: tuple[Any, ...]  # (law, A, B, C, D) per law, held so that identities stay unique
-    ab: FloatArray  # [A B]
-    cd: FloatArray  # [C D]
-    start: IntArray
-    x: FloatArray  # the laws' states, handed in and out around each frame
-
-
-def _law_plan(laws: Sequence[Any], cached: _LawPlan | None) -> _LawPlan | None:
-    """The combined system of `laws` (the cached one when no law and no law's matrices changed —
-    `set_params` re-discretises into new arrays), None if one has no compiled form."""
-    if cached is not None and len(cached.key) == 5 * len(laws):
-        key = cached.key
-        for j, law in enumerate(laws):
-            if law is not key[5 * j]:
-                break
-            quad = law.discrete_matrices()
-            if not (quad[0] is key[5 * j + 1] and quad[1] is key[5 * j + 2] and quad[2] is key[5 * j + 3]
-                    and quad[3] is key[5 * j + 4]):
-                break
-        else:
-            return cached
-    if any(law_unsupported_reason(law) is not None for law in laws):
-        return None
-    mats = [law.discrete_matrices() for law in laws]
-    sizes = [int(m[0].shape[0]) for m in mats]
-    start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    n_x = int(start[-1])
-    ab = np.zeros((n_x, n_x + _N_LAW_INPUTS))
-    cd = np.zeros((len(laws), n_x + _N_LAW_INPUTS))
-    for j, (law, (aj, bj, cj, dj)) in enumerate(zip(laws, mats, strict=True)):
-        s0, s1 = int(start[j]), int(start[j + 1])
-        cols = [0] + [_CHANNEL_INDEX[ch] for ch in law.measurement_channels]
-        ab[s0:s1, s0:s1] = aj
-        cd[j, s0:s1] = cj[0]
-        for col_in, col in enumerate(cols):  # a channel read twice adds its columns
-            ab[s0:s1, n_x + col] += bj[:, col_in]
-            cd[j, n_x + col] += dj[0, col_in]
-    key = tuple(x for law, quad in zip(laws, mats, strict=True) for x in (law, *quad))
-    return _LawPlan(key, ab, cd, start, np.zeros(n_x))
-
-
 @dataclass
 class _StagePlan:
     """Rows of the stage matrices the kernel reads (rebuilt when the stage re-discretises)."""
@@ -407,10 +354,28 @@ class FusedRunner:
     kernel's constant and flag buffers, and zero disturbance frames."""
 
     def __init__(self) -> None:
-        self._laws: _LawPlan | None = None
         self._stage: _StagePlan | None = None
         self._zeros: dict[int, FloatArray] = {}  # d_u = d_w = 0 frames (the kernel only reads them)
-        self._flags = np.zeros(11, dtype=np.int64)
+        self._flags = np.zeros(12, dtype=np.int64)
+        self._lists: tuple[tuple[Any, ...], tuple[Any, Any, Any]] | None = None
+
+    def _law_lists(self, forms: list[CompiledForm]) -> tuple[Any, Any, Any]:
+        """The forms as the kernel's typed lists, kept while the forms' step and arrays are the same
+        objects (building the lists converts each step to a function pointer: ~0.1 ms each)."""
+        key = tuple(x for f in forms for x in (f.step, f.data, f.index))
+        cached = self._lists
+        if cached is not None and len(cached[0]) == len(key) and all(a is b for a, b in zip(cached[0], key,
+                                                                                               strict=True)):
+            return cached[1]
+        steps = List.empty_list(LAW_FUNCTION)
+        datas = List.empty_list(types.float64[::1])
+        indices = List.empty_list(types.int64[::1])
+        for f in forms or [CompiledForm(zero_law_step, _ZERO, _ZERO_INDEX)]:  # a list needs one entry
+            steps.append(f.step)
+            datas.append(f.data)
+            indices.append(f.index)
+        self._lists = (key, (steps, datas, indices))
+        return steps, datas, indices
 
     def run_frame(self, loop: ClosedLoop, n: int) -> LoopFrame | None:
         """One frame of `n` samples (the pending changes have already run), or None — with nothing
@@ -451,13 +416,9 @@ class FusedRunner:
         for nl in chs:
             if type(nl) is not ColemanHodgdon:
                 return None
-        laws = [linear_target(law) for law in loop.feedforward + loop.feedback]
-        if None in laws:
+        forms = _law_forms(loop.feedforward + loop.feedback, n)
+        if forms is None:
             return None
-        lp = _law_plan(laws, self._laws)
-        if lp is None:
-            return None
-        self._laws = lp
         sp = self._stage
         if not _stage_plan_current(sp, view):
             sp = self._stage = _stage_plan(view)
@@ -468,14 +429,11 @@ class FusedRunner:
             record[0, at:at + n] = traj[0]
             record[1, at:at + n] = traj[1]
             record[2, at:at + n] = traj[2]
-            r = record[0, at:at + n]
+            r, rdot, rddot = record[0, at:at + n], record[1, at:at + n], record[2, at:at + n]
         else:
-            r = traj[0] if traj[0].flags.c_contiguous and traj[0].dtype == np.float64 else \
-                np.ascontiguousarray(traj[0], dtype=float)
-        lx = lp.x
-        start = lp.start
-        for j, law in enumerate(laws):
-            lx[start[j]:start[j + 1]] = law.state
+            r, rdot, rddot = (t if t.flags.c_contiguous and t.dtype == np.float64 else
+                              np.ascontiguousarray(t, dtype=float) for t in traj)
+        steps, datas, indices = self._law_lists(forms)
         cached = view.measured
         sc = sp.sc
         sc[0] = view.limit_v
@@ -489,6 +447,7 @@ class FusedRunner:
         flags[:7] = (view.n_states, view.clamped, view.force_adc is not None, loop.computational_delay,
                      cached is not None, len(loop.feedforward), at)
         flags[7:] = 0
+        flags[11] = len(forms)
         n_meas = n - 1 if cached is not None else n  # a cached y_k0 was converted already
         fadc = view.force_adc
         ext: FloatArray | None
@@ -507,14 +466,14 @@ class FusedRunner:
         for c, nl in enumerate(chs):
             ch[c] = nl.kernel_constants() + nl.kernel_state()  # type: ignore[attr-defined]
         _frame_kernel(
-            r, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
+            r, rdot, rddot, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
             view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
             fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
-            view.force_noise.draw(n), ext, ch, lp.ab, lp.cd, lx, start, out,
+            view.force_noise.draw(n), ext, ch, steps, datas, indices, out,
         )
         # hand the state back
-        for j, law in enumerate(laws):
-            law.state = lx[start[j]:start[j + 1]]
+        for form in forms:
+            form.finish()
         for c, nl in enumerate(chs):
             nl.set_kernel_state(ch[c, 4], ch[c, 5])  # type: ignore[attr-defined]
         loop.delayed_command = float(sc[3])

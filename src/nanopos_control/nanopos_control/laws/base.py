@@ -42,6 +42,13 @@ class LinearControlLaw(ABC):
     measurement_channels: tuple[str, ...] = ("displacement",)
     discretisation: str = "tustin"
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        # The LTI compiled form is the form of this class's `step`: a subclass that redefines `step`
+        # and not `compiled_form` says nothing about its compiled form, so it has none (Python path).
+        super().__init_subclass__(**kwargs)
+        if "step" in vars(cls) and "compiled_form" not in vars(cls):
+            cls.compiled_form = None  # type: ignore[assignment,method-assign]
+
     def __init__(self, sample_rate_hz: float) -> None:
         if not sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
@@ -131,19 +138,28 @@ class LinearControlLaw(ABC):
 
     def compiled_form(self, samples: int) -> CompiledForm:
         """The compiled face of `step` (nanopos_plant.compiled): the dense LTI step on
-        (A, B, C, D, x) of `discrete_matrices()`; `store()` hands x back to `state`."""
+        (A, B, C, D, x) of `discrete_matrices()`; `store()` hands x back to `state`. The form is
+        kept while the matrices are the same arrays (`set_params` re-discretises into new ones);
+        each call loads the current x into it."""
         self.complete_step()
         self._prepared = None
-        a, b, c, d = self._discrete()
-        n, m = int(a.shape[0]), 1 + len(self.measurement_channels)
-        columns = [W_R] + [w_index(name) for name in self.measurement_channels]
-        data = lti_data(a, b, c, d, self._state)
-        where = lti_state_slice(n, m)
+        matrices = self._discrete()
+        cached = getattr(self, "_compiled", None)
+        if cached is None or cached[0] is not self._matrices:
+            a, b, c, d = matrices
+            n, m = int(a.shape[0]), 1 + len(self.measurement_channels)
+            columns = [W_R] + [w_index(name) for name in self.measurement_channels]
+            data = lti_data(a, b, c, d, self._state)
+            where = lti_state_slice(n, m)
 
-        def store() -> None:
-            self._state = data[where].copy()
+            def store() -> None:
+                self._state = data[where].copy()
 
-        return CompiledForm(lti_step, data, lti_index(n, columns), store)
+            cached = self._compiled = (self._matrices, CompiledForm(lti_step, data, lti_index(n, columns), store),
+                                       where)
+        form, where = cached[1], cached[2]
+        form.data[where] = self._state
+        return form
 
     # -- the pipelined step (distributed lockstep: y_k comes from another process) ---------------
     # u_k = C x_k + D [r_k, y_k] is computed in three parts so that only one multiply-add per
