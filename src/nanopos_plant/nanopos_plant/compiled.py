@@ -22,7 +22,11 @@ refresh only the state). The Python `step` stays the reference: a test runs both
 the same state and compares outputs and states.
 
 The steps are called through numba's first-class function type, one indirect call per law per
-sample, so a loop kernel compiles once (per number of laws) and stays in numba's on-disk cache.
+sample: the loop kernel gets each step's addresses as integers (`function_addresses`, looked up
+once per step) and rebuilds the function value inside (`law_function`), so one kernel serves every
+combination of laws and stays in numba's on-disk cache. (Handing numba the dispatchers themselves
+costs ~0.4 ms per kernel call in their conversion, and typed lists of them compile for seconds in
+every new process.)
 """
 from __future__ import annotations
 
@@ -33,7 +37,10 @@ from typing import Any
 
 import numpy as np
 from numba import njit, types
+from numba.core import cgutils
 from numba.core.errors import NumbaExperimentalFeatureWarning
+from numba.experimental.function_type import _get_jit_address, _get_wrapper_address
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, ReferenceSample, StageSample
@@ -58,6 +65,50 @@ LAW_FUNCTION = types.FunctionType(LAW_SIGNATURE)
 NONLINEARITY_FUNCTION = types.FunctionType(NONLINEARITY_SIGNATURE)
 ESTIMATOR_FUNCTION = types.FunctionType(ESTIMATOR_SIGNATURE)
 _ROLES = {"law": LAW_SIGNATURE, "nonlinearity": NONLINEARITY_SIGNATURE, "estimator": ESTIMATOR_SIGNATURE}
+
+
+_ADDRESSES: dict[tuple[int, str], tuple[int, int]] = {}
+
+
+def function_addresses(step: Any, role: str = "law") -> tuple[int, int]:
+    """(C wrapper, numba entry) addresses of a compiled step with its role's signature, for
+    `law_function`/`nonlinearity_function` inside a kernel (kept per step; the dispatcher must stay
+    alive, as module-level functions do)."""
+    key = (id(step), role)
+    found = _ADDRESSES.get(key)
+    if found is None:
+        signature = _ROLES[role]
+        found = _ADDRESSES[key] = (int(_get_wrapper_address(step, signature)), int(_get_jit_address(step, signature)))
+        _KEEP.append(step)
+    return found
+
+
+_KEEP: list[Any] = []  # the steps whose addresses were handed out
+
+
+def _function_from_addresses(function_type: Any) -> Any:
+    def make(typingctx: Any, c_address: Any, jit_address: Any) -> Any:
+        signature = function_type(types.int64, types.int64)
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            value = cgutils.create_struct_proxy(function_type)(context, builder)
+            void_ptr = context.get_value_type(types.voidptr)
+            value.c_addr = builder.inttoptr(args[0], void_ptr)
+            value.py_addr = cgutils.get_null_value(void_ptr)  # never boxed back to Python
+            value.jit_addr = builder.inttoptr(args[1], void_ptr)
+            return value._getvalue()
+
+        return signature, codegen
+
+    return make
+
+
+law_function = intrinsic(_function_from_addresses(types.FunctionType(types.float64(
+    types.float64[::1], types.int64[::1], types.float64[::1]))))
+law_function.__doc__ = "Inside a kernel: the law step whose `function_addresses` are (c, jit)."
+nonlinearity_function = intrinsic(_function_from_addresses(types.FunctionType(types.float64(
+    types.float64[::1], types.int64[::1], types.float64, types.float64))))
+nonlinearity_function.__doc__ = "Inside a kernel: the non-linearity step whose `function_addresses` are (c, jit)."
 
 
 def w_index(name: str) -> int:

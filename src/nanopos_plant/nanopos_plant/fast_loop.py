@@ -31,14 +31,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numba import njit, types
-from numba.typed import List
+from numba import njit
 from numpy.typing import NDArray
 
 from nanopos_plant.compiled import (
-    LAW_FUNCTION,
     CompiledForm,
     compiled_form,
+    function_addresses,
+    law_function,
     no_compiled_form_reason,
     zero_law_step,
 )
@@ -86,7 +86,8 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     r: FloatArray, rdot: FloatArray, rddot: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray,
     meas: FloatArray, meas_c: FloatArray, rows: FloatArray, sc: FloatArray, flags: IntArray, n_dac: FloatArray,
     n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray, ch: FloatArray,
-    law_steps: Any, law_data: Any, law_index: Any, out: FloatArray,
+    law_addr: IntArray, d0: FloatArray, i0: IntArray, d1: FloatArray, i1: IntArray, d2: FloatArray,
+    i2: IntArray, d3: FloatArray, i3: IntArray, out: FloatArray,
 ) -> None:
     """Step the stage and the laws over len(r) samples; state arrays are updated in place.
 
@@ -98,9 +99,9 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     output column, saturations DAC, ADC, force ADC, amplifier (incremented)]; noise: n_dac, n_w,
     n_f per sample, n_adc, n_fadc per conversion (one fewer with a cached y_k0, whose conversion is
     done); ext rows = d_u, d_w; ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: the
-    compiled forms (nanopos_plant.compiled) of the first flags[11] (at most MAX_LAWS) entries of
-    the typed lists law_steps, law_data, law_index (a list holds at least one entry), each stepped
-    once per sample with w = LAW_INPUTS. Sample i goes to column flags[6] + i of out (rows of ROWS).
+    compiled forms (nanopos_plant.compiled) in the first flags[11] (at most MAX_LAWS) slots: law j's
+    step has the addresses law_addr[j] and runs on (dj, ij), once per sample with w = LAW_INPUTS
+    (unused slots hold the zero law). Sample i goes to column flags[6] + i of out (rows of ROWS).
     """
     n = r.shape[0]
     ns = flags[0]
@@ -115,14 +116,10 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     inv_sen = sc[2]
     u_prev = sc[3]
     n_laws = flags[11]
-    # the law slots as locals: an indirect call each, no list access per sample (unused: slot 0)
-    f0, d0, i0 = law_steps[0], law_data[0], law_index[0]
-    j1 = 1 if n_laws > 1 else 0
-    f1, d1, i1 = law_steps[j1], law_data[j1], law_index[j1]
-    j2 = 2 if n_laws > 2 else 0
-    f2, d2, i2 = law_steps[j2], law_data[j2], law_index[j2]
-    j3 = 3 if n_laws > 3 else 0
-    f3, d3, i3 = law_steps[j3], law_data[j3], law_index[j3]
+    f0 = law_function(law_addr[0, 0], law_addr[0, 1])  # one indirect call per law and sample
+    f1 = law_function(law_addr[1, 0], law_addr[1, 1])
+    f2 = law_function(law_addr[2, 0], law_addr[2, 1])
+    f3 = law_function(law_addr[3, 0], law_addr[3, 1])
     n_ch = ch.shape[0]
     off = flags[4]  # ADC noise index = i - off
     xnext = np.empty(ns)
@@ -357,25 +354,17 @@ class FusedRunner:
         self._stage: _StagePlan | None = None
         self._zeros: dict[int, FloatArray] = {}  # d_u = d_w = 0 frames (the kernel only reads them)
         self._flags = np.zeros(12, dtype=np.int64)
-        self._lists: tuple[tuple[Any, ...], tuple[Any, Any, Any]] | None = None
+        self._law_addr = np.zeros((MAX_LAWS, 2), dtype=np.int64)
 
-    def _law_lists(self, forms: list[CompiledForm]) -> tuple[Any, Any, Any]:
-        """The forms as the kernel's typed lists, kept while the forms' step and arrays are the same
-        objects (building the lists converts each step to a function pointer: ~0.1 ms each)."""
-        key = tuple(x for f in forms for x in (f.step, f.data, f.index))
-        cached = self._lists
-        if cached is not None and len(cached[0]) == len(key) and all(a is b for a, b in zip(cached[0], key,
-                                                                                               strict=True)):
-            return cached[1]
-        steps = List.empty_list(LAW_FUNCTION)
-        datas = List.empty_list(types.float64[::1])
-        indices = List.empty_list(types.int64[::1])
-        for f in forms or [CompiledForm(zero_law_step, _ZERO, _ZERO_INDEX)]:  # a list needs one entry
-            steps.append(f.step)
-            datas.append(f.data)
-            indices.append(f.index)
-        self._lists = (key, (steps, datas, indices))
-        return steps, datas, indices
+    def _law_slots(self, forms: list[CompiledForm]) -> tuple[Any, ...]:
+        """The kernel's law arguments: addresses [MAX_LAWS, 2], then (data, index) per slot."""
+        addr = self._law_addr
+        slots: list[Any] = [addr]
+        for j in range(MAX_LAWS):
+            f = forms[j] if j < len(forms) else None
+            addr[j] = function_addresses(f.step if f is not None else zero_law_step)
+            slots += [f.data, f.index] if f is not None else [_ZERO, _ZERO_INDEX]
+        return tuple(slots)
 
     def run_frame(self, loop: ClosedLoop, n: int) -> LoopFrame | None:
         """One frame of `n` samples (the pending changes have already run), or None — with nothing
@@ -433,7 +422,7 @@ class FusedRunner:
         else:
             r, rdot, rddot = (t if t.flags.c_contiguous and t.dtype == np.float64 else
                               np.ascontiguousarray(t, dtype=float) for t in traj)
-        steps, datas, indices = self._law_lists(forms)
+        slots = self._law_slots(forms)
         cached = view.measured
         sc = sp.sc
         sc[0] = view.limit_v
@@ -469,7 +458,7 @@ class FusedRunner:
             r, rdot, rddot, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
             view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
             fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
-            view.force_noise.draw(n), ext, ch, steps, datas, indices, out,
+            view.force_noise.draw(n), ext, ch, *slots, out,
         )
         # hand the state back
         for form in forms:
