@@ -116,10 +116,10 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     inv_sen = sc[2]
     u_prev = sc[3]
     n_laws = flags[11]
-    f0 = law_function(law_addr[0, 0], law_addr[0, 1])  # one indirect call per law and sample
-    f1 = law_function(law_addr[1, 0], law_addr[1, 1])
-    f2 = law_function(law_addr[2, 0], law_addr[2, 1])
-    f3 = law_function(law_addr[3, 0], law_addr[3, 1])
+    f0: Any = law_function(law_addr[0, 0], law_addr[0, 1])  # one indirect call per law and sample
+    f1: Any = law_function(law_addr[1, 0], law_addr[1, 1])
+    f2: Any = law_function(law_addr[2, 0], law_addr[2, 1])
+    f3: Any = law_function(law_addr[3, 0], law_addr[3, 1])
     n_ch = ch.shape[0]
     off = flags[4]  # ADC noise index = i - off
     xnext = np.empty(ns)
@@ -454,7 +454,7 @@ class FusedRunner:
         ch = sp.ch
         for c, nl in enumerate(chs):
             ch[c] = nl.kernel_constants() + nl.kernel_state()  # type: ignore[attr-defined]
-        _frame_kernel(
+        _frame_kernel(  # type: ignore[call-arg]  # numba's Dispatcher stub takes no arguments
             r, rdot, rddot, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
             view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
             fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
