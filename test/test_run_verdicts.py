@@ -6,6 +6,7 @@ no traceback) - and the status, reason and exit code they give."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -95,6 +96,24 @@ def test_low_amplifier_limit_is_saturated_and_lost_messages_are_data_lost(tmp_pa
     assert lost["counts"]["/x/loop_statistics"]["received"] == kept["/x/loop_statistics"] <= 20
     assert lost["counts"]["/x/loop_statistics"]["expected"] == 50
     assert f"/clock {kept['/clock']}/50 messages" in metrics["verdict"]["reason"]
+
+    # a bag cut short (the recorder kept only the first 10 of 50 frames: seen once in CI as 0.02 s of
+    # 0.2 s) with skip_s beyond its end is lost data with its counts, not a failed analysis
+    from nanopos_tools.experiment import RunResult, _judge, load_experiment
+
+    short = tmp_path / "short"
+    drop_messages(bag, short, lambda topic, index: index < 10 or topic == "/diagnostics")
+    shutil.copy(bag / "parameters.yaml", short / "parameters.yaml")
+    exp = dataclasses.replace(load_experiment(path), skip_s=0.03)
+    judged = RunResult("di", short, 0, 1.0, recorder_exit_code=0)
+    said: list[str] = []
+    log = "[INFO] [1.0] [loop]: duration 0.05 s reached at sample 5000\n"  # what the loop logged
+    _judge(judged, short, exp, True, True, log, said.append, "[1/1] di")
+    # (the first frames of this ±5 V run may also be judged diverged: worse than data lost, not failed)
+    assert judged.status != FAILED and DATA_LOST in statuses({"verdict": judged.verdict}), judged.reason
+    assert "analysis failed" not in judged.reason and "loop stopped" not in judged.reason and "the bag ends at sample 1000 of 5000" in judged.reason
+    assert "/clock 10/50 messages" in judged.reason
+    assert any("tracking metrics" in item and "skip_s" in item for item in judged.verdict["not_checked"])
 
 
 def drop_messages(source: Path, target: Path, keep) -> dict[str, int]:

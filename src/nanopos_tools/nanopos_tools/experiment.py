@@ -515,10 +515,38 @@ def _died_nodes(log_text: str) -> dict[str, int]:
     return found
 
 
+def _loop_reached(log_text: str) -> int | None:
+    """The sample the loop's log says it reached its duration at ("duration D s reached at sample N")."""
+    import re
+
+    found = re.findall(r"duration \S+ s reached at sample (\d+)", log_text)
+    return int(found[-1]) if found else None
+
+
+def _stopped_is_lost(recorded: Any, log_text: str) -> Any:
+    """A bag that ends before the samples the loop's log says it ran: the recorder lost the end (data
+    lost), the loop did not stop; the "loop stopped" finding of the recorded data is replaced."""
+    from nanopos_tools.analysis.verdict import DATA_LOST, FAILED, Finding
+
+    reached = _loop_reached(log_text)
+    if reached is None:
+        return recorded
+    findings = []
+    for f in recorded.findings:
+        if f.status == FAILED and "expected_samples" in f.counts and f.counts.get("samples", reached) < reached:
+            f = Finding(DATA_LOST, f"the bag ends at sample {f.counts['samples']} of {f.counts['expected_samples']}, "
+                                   f"but the loop ran to sample {reached} (its log): the recorder lost the rest",
+                        {**f.counts, "loop_reached_sample": reached})
+        findings.append(f)
+    recorded.findings = findings
+    return recorded
+
+
 def _judge(result: RunResult, bag: Path, experiment: Experiment, record: bool, analyse: bool,
            log_text: str, say: Callable[[str], None], label: str) -> None:
     """The run's verdict: the processes (exit codes, nodes the loop saw die) and the bag's analysis."""
-    from nanopos_tools.analysis.verdict import FAILED, OK, Verdict, process_verdict
+    from nanopos_tools.analysis.analyze import RunShorterThanSkip
+    from nanopos_tools.analysis.verdict import DATA_LOST, FAILED, OK, Verdict, process_verdict
 
     verdict = process_verdict({"loop": result.exit_code, "recorder": result.recorder_exit_code})
     for node, code in _died_nodes(log_text).items():
@@ -532,7 +560,14 @@ def _judge(result: RunResult, bag: Path, experiment: Experiment, record: bool, a
                 recorded.add(finding["status"], finding["reason"], **finding.get("counts", {}))
             recorded.checked = list((result.metrics.get("verdict") or {}).get("checked", []))
             recorded.not_checked = list((result.metrics.get("verdict") or {}).get("not_checked", []))
-            verdict.merge(recorded)
+            verdict.merge(_stopped_is_lost(recorded, log_text))
+        except RunShorterThanSkip as short:  # a truncated bag is lost data, not a failed analysis
+            verdict.merge(_stopped_is_lost(short.verdict, log_text))
+            verdict.not_checked.append(f"tracking metrics: {short}")
+            if verdict.status not in (DATA_LOST, OK) and not any(  # the run itself was this short
+                    f.status == DATA_LOST for f in verdict.findings):
+                result.error = f"analysis failed: {_one_line(short)}"
+                verdict.add(FAILED, result.error)
         except Exception as error:  # noqa: BLE001 - a failed analysis is reported with the run
             result.error = f"analysis failed: {_one_line(error)}"
             verdict.add(FAILED, result.error)

@@ -118,17 +118,28 @@ def run_verdict(run: RunData, limits: verdict.RunLimits) -> verdict.Verdict:
         limits=limits, expected_samples=expected_samples(run), scheduled_events=scheduled_event_names(run, total))
 
 
+class RunShorterThanSkip(ValueError):
+    """The recorded run ends before skip_s: no steady-state metrics. `verdict` is the verdict on the
+    recorded data, which says whether samples were lost (a truncated bag) or the run was this short."""
+
+    def __init__(self, skip_s: float, duration_s: float, judged: verdict.Verdict) -> None:
+        lost = judged.status == verdict.DATA_LOST
+        super().__init__(f"skip_s = {skip_s:g} s is not shorter than the recorded run ({duration_s:.4g} s)"
+                         + (f"; {judged.reason}" if lost else ""))
+        self.skip_s, self.duration_s, self.verdict = skip_s, duration_s, judged
+
+
 def analyze_run(run: RunData, skip_s: float | None = None, limit_v: float | None = None,
                 nperseg: int | None = None, frequency_response: bool | None = None) -> AnalysisResult:
     """Metrics of a loaded run (see `analyze_bag`)."""
     fs = run.sample_rate_hz
     f0 = metrics.fundamental_frequency(run.reference, fs)
     skip = default_skip_s(run.duration_s, f0) if skip_s is None else float(skip_s)
-    if skip >= run.duration_s:
-        raise ValueError(f"skip_s = {skip:g} s is not shorter than the run ({run.duration_s:.4g} s)")
-    steady = metrics.steady_mask(run.t, skip)
     limits = run_limits(run, limit_v)
     judged = run_verdict(run, limits)
+    if skip >= run.duration_s:
+        raise RunShorterThanSkip(skip, run.duration_s, judged)
+    steady = metrics.steady_mask(run.t, skip)
     finite = np.isfinite(run.reference) & np.isfinite(run.displacement)
     tracking = metrics.tracking_metrics(run.t[finite], run.reference[finite], run.displacement[finite], skip) \
         if np.count_nonzero(finite & steady) >= 2 else metrics.tracking_metrics(run.t, run.reference,
