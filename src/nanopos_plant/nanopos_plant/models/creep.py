@@ -18,6 +18,11 @@ import math
 from dataclasses import dataclass
 
 import control
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from nanopos_plant.compiled import NONLINEARITY_SIGNATURE, CompiledForm
 
 # More elements than any identified creep model uses (the thesis' C.4 has a few); each costs work
 # every sample and an order of the compensator's inverse, so the count is bounded.
@@ -101,6 +106,33 @@ class CreepParams:
         return control.tf(g.den[0][0], g.num[0][0])
 
 
+# data of `creep_step`: [dt of the cached coefficients, k_0/k_i (m), τ_i (m), φ_i (m), mean_i (m), x_i (m)];
+# index: [m]
+_C_DT, _C_ELEMENTS = 0, 1
+
+
+@njit(NONLINEARITY_SIGNATURE, cache=True)
+def creep_step(data: NDArray[np.float64], index: NDArray[np.int64], u_a: float, dt: float) -> float:
+    """`Creep.step` on the layout above: the exact ZOH update of each (k_0/k_i)/(τ_i s + 1) (C.4) and
+    the mean of d_u over the sample; the coefficients are recomputed only when dt changes."""
+    m = index[0]
+    frac, tau, phi = _C_ELEMENTS, _C_ELEMENTS + m, _C_ELEMENTS + 2 * m
+    mean_w, x = _C_ELEMENTS + 3 * m, _C_ELEMENTS + 4 * m
+    if dt != data[_C_DT]:
+        data[_C_DT] = dt
+        for i in range(m):
+            p = math.exp(-dt / data[tau + i])
+            data[phi + i] = p
+            data[mean_w + i] = data[tau + i] * (1.0 - p) / dt if dt > 0 else 1.0
+    mean = 0.0
+    for i in range(m):
+        target = data[frac + i] * u_a
+        offset = data[x + i] - target
+        mean += target + offset * data[mean_w + i]
+        data[x + i] = target + offset * data[phi + i]
+    return mean
+
+
 class Creep:
     """Creep as an input non-linearity of the stage: `step(u_a, dt) -> d_u` (V)."""
 
@@ -136,6 +168,23 @@ class Creep:
             mean += target + offset * self._mean[i]
             self._x[i] = target + offset * self._phi[i]
         return mean
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`step` as a compiled non-linearity (`creep_step`); `store()` hands the element states and
+        the cached coefficients (and the dt they are for) back, so `step` goes on without recomputing."""
+        m = len(self._fractions)
+        phi = self._phi if len(self._phi) == m else [0.0] * m
+        mean = self._mean if len(self._mean) == m else [0.0] * m
+        data = np.array([self._dt, *self._fractions, *self._taus, *phi, *mean, *self._x], dtype=np.float64)
+
+        def store() -> None:
+            self._dt = float(data[_C_DT])
+            start = _C_ELEMENTS + 2 * m
+            self._phi = data[start:start + m].tolist()
+            self._mean = data[start + m:start + 2 * m].tolist()
+            self._x = data[start + 2 * m:start + 3 * m].tolist()
+
+        return CompiledForm(creep_step, data, np.array([m], dtype=np.int64), store, role="nonlinearity")
 
     @property
     def disturbance(self) -> float:

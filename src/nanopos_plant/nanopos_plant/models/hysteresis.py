@@ -28,8 +28,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
+
+from nanopos_plant.compiled import NONLINEARITY_SIGNATURE, CompiledForm
 
 UM = 1e-6  # m per µm
 
@@ -291,6 +294,24 @@ def simulate(params: ColemanHodgdonParams, u: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+# data of `coleman_hodgdon_step`: [b/a, a, c, K, u, η_h]
+_CH_BOUND, _CH_DECAY, _CH_C, _CH_GAIN, _CH_U, _CH_ETA_H = range(6)
+
+
+@njit(NONLINEARITY_SIGNATURE, cache=True)
+def coleman_hodgdon_step(data: NDArray[np.float64], index: NDArray[np.int64], u_a: float, dt: float) -> float:
+    """`ColemanHodgdon.step` on data = [b/a, a, c, K, u, η_h]: (2.23)–(2.24) then d_u of (2.36)."""
+    delta = u_a - data[_CH_U]
+    bound = data[_CH_BOUND]
+    if delta > 0.0:
+        data[_CH_ETA_H] = -bound + (data[_CH_ETA_H] + bound) * math.exp(-data[_CH_DECAY] * delta)  # (2.23)
+    elif delta < 0.0:
+        data[_CH_ETA_H] = bound + (data[_CH_ETA_H] - bound) * math.exp(data[_CH_DECAY] * delta)  # (2.24)
+    data[_CH_U] = u_a
+    gain = data[_CH_GAIN]
+    return (data[_CH_C] / gain - 1.0) * u_a + data[_CH_ETA_H] / gain  # (2.36)
+
+
 class ColemanHodgdon:
     """The Coleman–Hodgdon model as an input non-linearity of the stage (2.34)–(2.36).
 
@@ -328,7 +349,18 @@ class ColemanHodgdon:
         self._u = u_a
         return (self._c / self._gain - 1.0) * u_a + self._eta_h / self._gain  # (2.36)
 
-    # -- the compiled form (nanopos_plant.fast_loop steps the same equations) ---------------
+    # -- the compiled form (nanopos_plant.compiled) ----------------------------------------------
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`step` as a compiled non-linearity: `coleman_hodgdon_step` on [b/a, a, c, K, u, η_h];
+        `store()` hands (u, η_h) back. Parameters are read from the model at each call."""
+        data = np.array([self._bound, self._decay, self._c, self._gain, self._u, self._eta_h], dtype=np.float64)
+
+        def store() -> None:
+            self.set_kernel_state(data[_CH_U], data[_CH_ETA_H])
+
+        return CompiledForm(coleman_hodgdon_step, data, np.zeros(1, dtype=np.int64), store, role="nonlinearity")
+
+    # -- the inlined form (nanopos_plant.fast_loop steps the same equations) -----------------
     def kernel_constants(self) -> tuple[float, float, float, float]:
         """(b/a, a, c, K) as `step` uses them: bound of (2.23)–(2.24), decay a, c of (2.4), gain of (2.36)."""
         return self._bound, self._decay, self._c, self._gain

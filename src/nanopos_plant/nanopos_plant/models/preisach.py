@@ -20,8 +20,10 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_plant.compiled import NONLINEARITY_SIGNATURE, CompiledForm
 from nanopos_plant.models.hysteresis import ColemanHodgdonParams, simulate
 
 Vector = NDArray[np.float64]
@@ -155,6 +157,36 @@ def fit_to_coleman_hodgdon(
     return fit_weights(u_all, eta, -span, span, levels, linear_gain=params.gain, first_sample=samples)
 
 
+# data of `preisach_step`: [u, Σ μ_i A_i R_i, η_0, c_r, K, up(n_q), down(n_q), weights(n_q), relays(n_q)];
+# index: [n_q]
+_P_U, _P_SUM, _P_OFFSET, _P_REV, _P_GAIN, _P_CELLS = range(6)
+
+
+@njit(NONLINEARITY_SIGNATURE, cache=True)
+def preisach_step(data: NDArray[np.float64], index: NDArray[np.int64], u_a: float, dt: float) -> float:
+    """`Preisach.step` on the layout above, allocation-free: the relays of the cells whose edge u_a
+    crossed switch and their weights, summed in cell order, move the relay sum (C.4); d_u of (2.34)."""
+    n = index[0]
+    up, down, weights, relays = _P_CELLS, _P_CELLS + n, _P_CELLS + 2 * n, _P_CELLS + 3 * n
+    if u_a > data[_P_U]:
+        moved = 0.0
+        for i in range(n):
+            if u_a >= data[up + i] and data[relays + i] < 0.0:
+                data[relays + i] = 1.0
+                moved += data[weights + i]
+        data[_P_SUM] += 2.0 * moved
+    elif u_a < data[_P_U]:
+        moved = 0.0
+        for i in range(n):
+            if u_a <= data[down + i] and data[relays + i] > 0.0:
+                data[relays + i] = -1.0
+                moved += data[weights + i]
+        data[_P_SUM] -= 2.0 * moved
+    data[_P_U] = u_a
+    eta = data[_P_SUM] + data[_P_OFFSET] + data[_P_REV] * u_a  # (C.4)
+    return eta / data[_P_GAIN] - u_a  # (2.34)
+
+
 class Preisach:
     """The discrete Preisach model as a stage input non-linearity: `step(u_a, dt) -> d_u` (V)."""
 
@@ -184,6 +216,25 @@ class Preisach:
                 self._relay_sum -= 2.0 * float(self._weights[switched].sum())
         self._u = u_a
         return self.eta / self.params.linear_gain - u_a  # (2.34)
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`step` as a compiled non-linearity (`preisach_step`): the relay grid, its thresholds and
+        weights, u and the relay sum live in `data`; `store()` hands relays, u and the sum back.
+
+        The relay sum moves by the switched weights summed in cell order where `step` lets numpy
+        sum them pairwise: the two agree to rounding, not bit for bit."""
+        p = self.params
+        head = np.array([self._u, self._relay_sum, p.offset, p.reversible_gain, p.linear_gain])
+        data = np.concatenate([head, self._up, self._down, self._weights, self._relays]).astype(np.float64)
+        n = int(self._up.size)
+        relays = slice(_P_CELLS + 3 * n, _P_CELLS + 4 * n)
+
+        def store() -> None:
+            self._u = float(data[_P_U])
+            self._relay_sum = float(data[_P_SUM])
+            self._relays = data[relays].copy()
+
+        return CompiledForm(preisach_step, data, np.array([n], dtype=np.int64), store, role="nonlinearity")
 
     @property
     def eta(self) -> float:
