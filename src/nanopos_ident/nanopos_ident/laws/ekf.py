@@ -23,8 +23,10 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_ident.laws.compiled_estimator import I_HAS_PREV, I_LINEAR, end_sample, estimator_form
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds, all_finite, project_step
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RecursiveEstimator, WithTheta0
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
 
 HOLDS = ("linear", "zoh")
 N_AUG = 5  # χ = [x1, x2, b0, a1, a0]
@@ -215,6 +217,27 @@ def ekf_run(s: NDArray[np.float64], prev: NDArray[np.float64], has_prev: bool, i
     return theta, cov, codes
 
 
+# data of the EKF form steps (compiled_estimator layout): [s (30) | prev (2) | Q diag (5) | lower (3) |
+# upper (3) | dt, R (continuous EKF) or R_d (hybrid EKF)]; the hybrid EKF's sub-steps in index[I_EXTRA]
+AUG_PREV = _N_STATE
+AUG_Q = AUG_PREV + 2
+AUG_LOWER = AUG_Q + N_AUG
+AUG_UPPER = AUG_LOWER + 3
+AUG_DT = AUG_UPPER + 3
+AUG_R = AUG_DT + 1
+
+
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def ekf_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`ContinuousEKF.update` with w = [ũ, ỹ]: `ekf_step` on the layout above."""
+    code = 0
+    if index[I_HAS_PREV] != 0:
+        code = ekf_step(data[0:_N_STATE], data[AUG_PREV:AUG_Q], w[0:2], data[AUG_DT], data[AUG_Q:AUG_LOWER],
+                        data[AUG_R], data[AUG_LOWER:AUG_UPPER], data[AUG_UPPER:AUG_DT], index[I_LINEAR] != 0)
+    end_sample(data, AUG_PREV, 2, index, w, code)
+    return code
+
+
 # -- Python faces -------------------------------------------------------------------------------------------
 class AugmentedEstimator(RecursiveEstimator):
     n_inputs = 2
@@ -272,6 +295,14 @@ class ContinuousEKF(AugmentedEstimator):
         p: EKFParams = self._params
         return int(ekf_step(self.state, prev, cur, self.dt, self._q, p.measurement_noise,
                             self._lower, self._upper, self._linear))
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`update` as a compiled estimator (`ekf_form_step`, w = [ũ, ỹ]); the tuning is read at each
+        call, so `set_params` between compiled runs takes effect. `store()` hands χ̂, P, the previous
+        inputs and the status counters back."""
+        p: EKFParams = self._params
+        return estimator_form(self, ekf_form_step, [self._q, self._lower, self._upper,
+                                                    [self.dt, p.measurement_noise]])
 
     def _run(self, inputs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                           NDArray[np.int64]]:

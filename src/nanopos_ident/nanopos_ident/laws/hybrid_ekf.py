@@ -21,7 +21,14 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_ident.laws.compiled_estimator import I_EXTRA, I_HAS_PREV, I_LINEAR, end_sample, estimator_form
 from nanopos_ident.laws.ekf import (
+    AUG_DT,
+    AUG_LOWER,
+    AUG_PREV,
+    AUG_Q,
+    AUG_R,
+    AUG_UPPER,
     N_AUG,
     AugmentedEstimator,
     accept,
@@ -32,6 +39,7 @@ from nanopos_ident.laws.ekf import (
 )
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, WithTheta0
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,19 @@ def hekf_run(s: NDArray[np.float64], prev: NDArray[np.float64], has_prev: bool, 
     return theta, cov, codes
 
 
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def hekf_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`HybridEKF.update` with w = [ũ, ỹ]: `hekf_step` on the EKF form layout (ekf.py), R_d at
+    data[AUG_R], the sub-steps in index[I_EXTRA]."""
+    code = 0
+    if index[I_HAS_PREV] != 0:
+        code = hekf_step(data[0:AUG_PREV], data[AUG_PREV:AUG_Q], w[0:2], data[AUG_DT], data[AUG_Q:AUG_LOWER],
+                         data[AUG_R], index[I_EXTRA], data[AUG_LOWER:AUG_UPPER], data[AUG_UPPER:AUG_DT],
+                         index[I_LINEAR] != 0)
+    end_sample(data, AUG_PREV, 2, index, w, code)
+    return code
+
+
 class HybridEKF(AugmentedEstimator):
     """Hybrid EKF (D.3.2) for (5.2): `update(u, y) -> θ`, `batch(u, y) -> EstimateTrace`."""
 
@@ -147,6 +168,14 @@ class HybridEKF(AugmentedEstimator):
         p: HybridEKFParams = self._params
         return int(hekf_step(self.state, prev, cur, self.dt, self._q, p.measurement_variance, int(p.substeps),
                              self._lower, self._upper, self._linear))
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`update` as a compiled estimator (`hekf_form_step`, w = [ũ, ỹ]); the tuning is read at each
+        call, so `set_params` between compiled runs takes effect. `store()` hands χ̂, P, the previous
+        inputs and the status counters back."""
+        p: HybridEKFParams = self._params
+        return estimator_form(self, hekf_form_step, [self._q, self._lower, self._upper,
+                                                     [self.dt, p.measurement_variance]], [int(p.substeps)])
 
     def _run(self, inputs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                                           NDArray[np.int64]]:

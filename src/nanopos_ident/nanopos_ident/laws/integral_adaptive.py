@@ -26,6 +26,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_ident.laws.compiled_estimator import I_HAS_PREV, I_LINEAR, end_sample, estimator_form
 from nanopos_ident.laws.projection import CODE_NONFINITE, ParameterBounds, all_finite, project_step
 from nanopos_ident.laws.regressor import (
     MICROMETRE,
@@ -35,6 +36,7 @@ from nanopos_ident.laws.regressor import (
     gain_matrix_to_si,
     theta_to_si,
 )
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
 
 HOLDS = ("linear", "zoh")
 _N_STATE = 17  # θ(3), R(9), Q(3), S, W
@@ -178,6 +180,29 @@ def ial_run(s: NDArray[np.float64], prev: NDArray[np.float64], has_prev: bool, i
     return theta, cov, codes
 
 
+# data of `ial_form_step` (compiled_estimator layout): [s (17) | prev (4) | Γ diag (3) | N diag (3) |
+# lower (3) | upper (3) | dt, κ_f]
+_IAL_PREV = _N_STATE
+_IAL_GAMMA = _IAL_PREV + 4
+_IAL_NW = _IAL_GAMMA + 3
+_IAL_LOWER = _IAL_NW + 3
+_IAL_UPPER = _IAL_LOWER + 3
+_IAL_DT = _IAL_UPPER + 3
+_IAL_KAPPA = _IAL_DT + 1
+
+
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def ial_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`IntegralAdaptiveLaw.update` with w = [φ₀, φ₁, φ₂, z]: `ial_step` on the layout above."""
+    code = 0
+    if index[I_HAS_PREV] != 0:
+        code = ial_step(data[0:_N_STATE], data[_IAL_PREV:_IAL_GAMMA], w[0:4], data[_IAL_DT], data[_IAL_KAPPA],
+                        data[_IAL_GAMMA:_IAL_NW], data[_IAL_NW:_IAL_LOWER], data[_IAL_LOWER:_IAL_UPPER],
+                        data[_IAL_UPPER:_IAL_DT], index[I_LINEAR] != 0)
+    end_sample(data, _IAL_PREV, 4, index, w, code)
+    return code
+
+
 # -- Python faces -------------------------------------------------------------------------------------
 class IntegralAdaptiveLaw(RecursiveEstimator):
     """Integral adaptive law (D.5)–(D.6): `update(phi, z) -> θ`, `batch(phi, z) -> EstimateTrace`."""
@@ -221,6 +246,14 @@ class IntegralAdaptiveLaw(RecursiveEstimator):
         out = np.empty(3)
         _cov_diag(self.state, self.dt, out)
         return out
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`update` as a compiled estimator (`ial_form_step`, w = [φ₀, φ₁, φ₂, z]); the tuning is read
+        at each call, so `set_params` between compiled runs takes effect. `store()` hands θ, R, Q, S, W,
+        the previous inputs and the status counters back."""
+        p: IntegralAdaptiveParams = self._params
+        return estimator_form(self, ial_form_step, [self._gamma, self._nw, self._lower, self._upper,
+                                                    [self.dt, p.forgetting_factor]])
 
     # law-specific accessors ------------------------------------------------------------------
     @property

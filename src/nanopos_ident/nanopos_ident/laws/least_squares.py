@@ -20,6 +20,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_ident.laws.compiled_estimator import I_HAS_PREV, I_LINEAR, end_sample, estimator_form
 from nanopos_ident.laws.projection import (
     CODE_COVARIANCE_FROZEN,
     CODE_NONFINITE,
@@ -35,6 +36,7 @@ from nanopos_ident.laws.regressor import (
     gain_matrix_to_si,
     theta_to_si,
 )
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
 
 HOLDS = ("linear", "zoh")
 _N_STATE = 12  # θ(3), P(9)
@@ -179,6 +181,29 @@ def ls_run(s: NDArray[np.float64], prev: NDArray[np.float64], has_prev: bool, in
     return theta, cov, codes
 
 
+# data of `ls_form_step` (compiled_estimator layout): [s (12) | prev (4) | P(0) diag (3) | lower (3) |
+# upper (3) | dt, κ_f, R₀]
+_LS_PREV = _N_STATE
+_LS_P0 = _LS_PREV + 4
+_LS_LOWER = _LS_P0 + 3
+_LS_UPPER = _LS_LOWER + 3
+_LS_DT = _LS_UPPER + 3
+_LS_KAPPA = _LS_DT + 1
+_LS_R0 = _LS_DT + 2
+
+
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def ls_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`ModifiedLeastSquares.update` with w = [φ₀, φ₁, φ₂, z]: `ls_step` on the layout above."""
+    code = 0
+    if index[I_HAS_PREV] != 0:
+        code = ls_step(data[0:_N_STATE], data[_LS_PREV:_LS_P0], w[0:4], data[_LS_DT], data[_LS_KAPPA],
+                       data[_LS_P0:_LS_LOWER], data[_LS_R0], data[_LS_LOWER:_LS_UPPER],
+                       data[_LS_UPPER:_LS_DT], index[I_LINEAR] != 0)
+    end_sample(data, _LS_PREV, 4, index, w, code)
+    return code
+
+
 # -- Python faces -------------------------------------------------------------------------------------
 class ModifiedLeastSquares(RecursiveEstimator):
     """Modified least squares with forgetting (D.1)–(D.4): `update(phi, z) -> θ`, `batch(phi, z)`."""
@@ -220,6 +245,14 @@ class ModifiedLeastSquares(RecursiveEstimator):
 
     def _covariance_diag(self) -> NDArray[np.float64]:
         return np.diag(self.state[3:12].reshape(3, 3)).copy()
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`update` as a compiled estimator (`ls_form_step`, w = [φ₀, φ₁, φ₂, z]); the tuning is read
+        at each call, so `set_params` between compiled runs takes effect. `store()` hands θ, P, the
+        previous inputs and the status counters back."""
+        p: LeastSquaresParams = self._params
+        return estimator_form(self, ls_form_step, [self._p0, self._lower, self._upper,
+                                                   [self.dt, p.forgetting_factor, p.covariance_bound]])
 
     @property
     def covariance(self) -> NDArray[np.float64]:

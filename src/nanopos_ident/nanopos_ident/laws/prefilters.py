@@ -21,6 +21,8 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
+
 DISCRETISATIONS = ("zoh", "foh", "tustin")
 
 
@@ -183,6 +185,61 @@ def ss_run(
     return y
 
 
+# -- compiled form (nanopos_plant.compiled) ----------------------------------------------------------
+# A filter is no estimator, but its compiled form has ESTIMATOR_SIGNATURE `code = step(data, index, w)`
+# with w = the filter's inputs; the code is always 0 and the outputs are written into data:
+#   DiscreteFilter form:  data = [y (p) | A (n×n) | B (n×m) | C (p×n) | D (p×m) | x (n) | scratch (n)],
+#                         index = [n, m, p]; the outputs y_k at data[0:p].
+def ss_layout(a: NDArray[np.float64], b: NDArray[np.float64], c: NDArray[np.float64], d: NDArray[np.float64],
+              x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """[A | B | C | D | x | scratch] row-major: the layout `ss_layout_update` steps."""
+    return np.concatenate([np.ravel(a), np.ravel(b), np.ravel(c), np.ravel(d), np.ravel(x),
+                           np.zeros(a.shape[0])]).astype(np.float64)
+
+
+def ss_layout_state(n: int, m: int, p: int, base: int = 0) -> slice:
+    """Where x lies in `ss_layout` placed at data[base]."""
+    start = base + n * n + n * m + p * n + p * m
+    return slice(start, start + n)
+
+
+@numba.njit(cache=True, inline="always")
+def ss_layout_update(data: NDArray[np.float64], base: int, n: int, m: int, p: int, w: NDArray[np.float64],
+                     w_off: int, out: int) -> None:
+    """`ss_step` on the `ss_layout` at data[base:], u = w[w_off:w_off + m], y written to data[out:out + p];
+    the same sums in the same order as `ss_step`, and no allocation."""
+    pa = base
+    pb = pa + n * n
+    pc = pb + n * m
+    pd = pc + p * n
+    px = pd + p * m
+    ps = px + n
+    for i in range(p):
+        acc = 0.0
+        for j in range(n):
+            acc += data[pc + i * n + j] * data[px + j]
+        for j in range(m):
+            acc += data[pd + i * m + j] * w[w_off + j]
+        data[out + i] = acc
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += data[pa + i * n + j] * data[px + j]
+        for j in range(m):
+            acc += data[pb + i * m + j] * w[w_off + j]
+        data[ps + i] = acc
+    for i in range(n):
+        data[px + i] = data[ps + i]
+
+
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def filter_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`DiscreteFilter.step` with w = its inputs: y_k into data[0:p] (layout above); returns 0."""
+    p = index[2]
+    ss_layout_update(data, p, index[0], index[1], p, w, 0, 0)
+    return 0
+
+
 class DiscreteFilter:
     """A proper continuous LTI filter discretised at `sample_rate_hz` (MIMO allowed).
 
@@ -220,6 +277,19 @@ class DiscreteFilter:
         self._u[:] = np.asarray(u, dtype=float).reshape(self.ninputs)
         ss_step(self.a, self.b, self.c, self.d, self.state, self._u, self._y)
         return self._y.copy()
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`step` as a compiled form (`filter_form_step`, role "estimator" with code 0, w = the inputs):
+        the outputs of each sample at data[0:noutputs]; `store()` hands the state back."""
+        n, m, p = self.a.shape[0], self.ninputs, self.noutputs
+        data = np.concatenate([self._y, ss_layout(self.a, self.b, self.c, self.d, self.state)]).astype(np.float64)
+        where = ss_layout_state(n, m, p, p)
+
+        def store() -> None:
+            self.state = data[where].copy()
+            self._y[:] = data[0:p]
+
+        return CompiledForm(filter_form_step, data, np.array([n, m, p], dtype=np.int64), store, role="estimator")
 
     def filter(self, u: ArrayLike) -> NDArray[np.float64]:
         """Outputs [N, noutputs] for inputs [N] (SISO) or [N, ninputs]; advances the state."""

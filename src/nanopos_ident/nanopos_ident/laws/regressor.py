@@ -22,10 +22,17 @@ from dataclasses import dataclass
 from typing import Any, Self
 
 import control
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from nanopos_ident.laws.prefilters import DiscreteFilter, relative_degree
+from nanopos_ident.laws.prefilters import (
+    DiscreteFilter,
+    relative_degree,
+    ss_layout,
+    ss_layout_state,
+    ss_layout_update,
+)
 from nanopos_ident.laws.projection import (
     CODE_COVARIANCE_FROZEN,
     THETA_NAMES,
@@ -34,6 +41,7 @@ from nanopos_ident.laws.projection import (
     describe_code,
     status_from_codes,
 )
+from nanopos_plant.compiled import ESTIMATOR_SIGNATURE, CompiledForm
 
 MICROMETRE = 1e-6  # m; the thesis' signals and tunings are in µm
 
@@ -175,6 +183,27 @@ def _derivative_outputs(prefilter: control.TransferFunction) -> control.StateSpa
     return control.ss(a, b, c_out, d_out)
 
 
+# The compiled form of RegressorFilter (ESTIMATOR_SIGNATURE, code always 0, w = [u_k, y_k]):
+#   data  = [z, φ₀, φ₁, φ₂ | y-filter outputs (3) | u-filter ss_layout | y-filter ss_layout]
+#   index = [n_u, base of the u layout, n_y, base of the y layout]
+# After each sample data[0:4] = [z_k, φ_k] (REGRESSOR_OUTPUTS): what `update` returns; the EKFs'
+# inputs are ũ = data[1], ỹ = −data[3]; an RLS / IAL form takes w = [φ₀, φ₁, φ₂, z] = data[[1, 2, 3, 0]].
+REGRESSOR_OUTPUTS = slice(0, 4)
+_RF_Y_OUT = 4
+
+
+@numba.njit(ESTIMATOR_SIGNATURE, cache=True)
+def regressor_form_step(data: NDArray[np.float64], index: NDArray[np.int64], w: NDArray[np.float64]) -> int:
+    """`RegressorFilter.update` with w = [u, y]: φ₀ from the input path, [s² W_p, s W_p, W_p] y_m from
+    the output path, z and φ into data[0:4] (§5.3.1); returns 0."""
+    ss_layout_update(data, index[1], index[0], 1, 1, w, 0, 1)  # φ₀ = W_r W_a W_p u
+    ss_layout_update(data, index[3], index[2], 1, 3, w, 1, _RF_Y_OUT)
+    data[0] = data[_RF_Y_OUT]  # z = s² W_p y_m
+    data[2] = -data[_RF_Y_OUT + 1]  # φ₁ = −s W_p y_m
+    data[3] = -data[_RF_Y_OUT + 2]  # φ₂ = −W_p y_m
+    return 0
+
+
 class RegressorFilter:
     """z and φ of §5.3.1 from the applied voltage u (V, u_a scale) and measured y_m (m).
 
@@ -217,6 +246,26 @@ class RegressorFilter:
         phi_u = self._u_filter.step(u)[0]
         zy = self._y_filter.step(y)
         return RegressorSample(float(zy[0]), np.array([phi_u, -zy[1], -zy[2]]))  # §5.3.1
+
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """`update` as a compiled form (`regressor_form_step`, ESTIMATOR_SIGNATURE with code 0,
+        w = [u, y]): z_k and φ_k at data[REGRESSOR_OUTPUTS] after each sample; `store()` hands both
+        filter states back."""
+        fu, fy = self._u_filter, self._y_filter
+        nu, ny = fu.a.shape[0], fy.a.shape[0]
+        u_layout = ss_layout(fu.a, fu.b, fu.c, fu.d, fu.state)
+        y_layout = ss_layout(fy.a, fy.b, fy.c, fy.d, fy.state)
+        base_u = _RF_Y_OUT + 3
+        base_y = base_u + u_layout.size
+        data = np.concatenate([np.zeros(base_u), u_layout, y_layout]).astype(np.float64)
+        u_state, y_state = ss_layout_state(nu, 1, 1, base_u), ss_layout_state(ny, 1, 3, base_y)
+
+        def store() -> None:
+            fu.state = data[u_state].copy()
+            fy.state = data[y_state].copy()
+
+        index = np.array([nu, base_u, ny, base_y], dtype=np.int64)
+        return CompiledForm(regressor_form_step, data, index, store, role="estimator")
 
     def batch(self, u: ArrayLike, y: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(z[N], φ[N, 3]) for arrays u[N], y[N]."""
