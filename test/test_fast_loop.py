@@ -351,3 +351,28 @@ def test_packed_matrices_are_reused_until_a_law_or_the_stage_changes() -> None:
     loop.schedule(lambda: loop.stage.set_filter(2, 3000.0, which="reconstruction"))
     loop.run_frame()
     assert law.compiled_form(1) is form and runner._stage is not stage
+
+
+def _nonlinear_loop(compiled: bool) -> ClosedLoop:
+    """Table 3.1 stage with a Preisach actuator and creep (both with compiled forms) under DI."""
+    from nanopos_plant.models.creep import Creep, CreepParams
+    from nanopos_plant.models.preisach import Preisach, fit_to_coleman_hodgdon
+
+    preisach = Preisach(fit_to_coleman_hodgdon(table_2_1_params("5um_5hz"), 60.0, levels=12, cycles=2,
+                                               samples=100))
+    creep = Creep(CreepParams.from_fractions((0.02, 0.05), (0.002, 0.01)))
+    stage = SimulatedStage("table_3_1", FS, seed=3, input_nonlinearities=[preisach, creep])
+    di = DampingIntegral(DampingIntegralParams(6.68e4 / UM, 2150.0), FS)
+    return ClosedLoop(stage, ModifiedTriangle(1.3 * UM, 200.0, FS), feedback=[di], frame_size=100, compiled=compiled)
+
+
+def test_preisach_and_creep_stages_run_fused_with_the_same_numbers() -> None:
+    fused, python = _nonlinear_loop(True), _nonlinear_loop(False)
+    assert fused.compiled_unsupported_reason() is None
+    a = LoopFrame.concatenate([fused.run_frame() for _ in range(30)])
+    assert fused.last_frame_compiled
+    b = LoopFrame.concatenate([python.run_frame() for _ in range(30)])
+    _assert_same(a, b)
+    # the models' states came back: the next Python-path frames go on identically
+    fused.compiled = False
+    _assert_same(fused.run_frame(), python.run_frame())

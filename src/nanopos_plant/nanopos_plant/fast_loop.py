@@ -5,23 +5,26 @@ whole frame, in one numba function.
 
 - the stage is a SimulatedStage (exact ZOH matrices, DAC/ADC quantisation with their ENOB noise,
   sensor and force noise, amplifier clamping with its clamped matrices) whose input
-  non-linearities, if switched on, are all Coleman–Hodgdon models (2.23)–(2.24), (2.36);
-  input/output disturbances are pure functions of k and are evaluated for the frame beforehand;
+  non-linearities, if switched on, each give a `compiled_form(n)` (Coleman–Hodgdon (2.23)–(2.24),
+  (2.36), Preisach, creep: nanopos_plant.compiled); input/output disturbances are pure functions
+  of k and are evaluated for the frame beforehand;
 - the trajectory frame comes from `trajectory.frame(k0, n)` as on the Python path;
-- every feed-forward and feedback law is a LinearControlLaw whose `step` is the base's
-  (x_{k+1} = A x_k + B [r, y], u = C x_k + D [r, y] with `discrete_matrices()`), or a port
-  whose `step` is such a law's bound step.
+- every feed-forward and feedback law gives a `compiled_form(n)` (LTI laws, PI², RC, MRAC,
+  hysteresis and creep compensation, and ports that forward their law's form).
 
+That method is the whole contract (nanopos_plant.compiled); nothing else about a law is inspected.
 A stage wrapper (e.g. a node's guarded stage) is stepped only through its `fused_stage()` hook,
 see `fused_stage`; without the hook the wrapper keeps the Python path.
 
-Anything else (PI² anti-windup, RC delay line, MRAC, Preisach, creep, a hand-written law) makes
-`unsupported_reason` name the element and the loop runs the Python per-sample path. Both paths
-draw the same noise in the same order (`Converter.draw_noise`, `NoiseStream.draw`), so a frame
-equals the Python frame to rounding (the order of a few floating-point sums differs).
+An element without a form now (a hand-written law, a subclass that redefines `step` only, a
+non-linearity without one) makes `unsupported_reason` name it and the loop runs the Python
+per-sample path. Both paths draw the same noise in the same order (`Converter.draw_noise`,
+`NoiseStream.draw`), so a frame equals the Python frame to rounding (the order of a few
+floating-point sums differs).
 
 The kernel is compiled with numba's `cache=True`: the first call in a fresh environment compiles
 it (a few seconds) and stores it beside this file; later processes load it in well under a second.
+The forms' steps are called by address, so one compiled kernel serves every combination.
 """
 from __future__ import annotations
 
@@ -40,9 +43,10 @@ from nanopos_plant.compiled import (
     function_addresses,
     law_function,
     no_compiled_form_reason,
+    nonlinearity_function,
     zero_law_step,
+    zero_nonlinearity_step,
 )
-from nanopos_plant.models.hysteresis import ColemanHodgdon
 from nanopos_plant.models.samples import StageSample
 from nanopos_plant.models.signal_chain import OUT
 from nanopos_plant.models.stage import SimulatedStage
@@ -59,6 +63,7 @@ _MEAS_ROWS = [OUT[name] for name in
 _ZERO = np.zeros(1)  # noise of an absent force ADC, data of the empty law slot (never read)
 _ZERO_INDEX = np.zeros(1, dtype=np.int64)
 MAX_LAWS = 4  # law slots of the compiled frame (feed-forward + feedback); more run on the Python path
+MAX_NONLINEARITIES = 3  # input non-linearity slots of the stage (hysteresis, creep, ...)
 # rows of the kernel's output array (same order as the Python path's record)
 ROWS = ("u_ff", "u", "u_dac", "applied_voltage", "displacement", "true_displacement", "force_voltage",
         "charge", "shunt_voltage")
@@ -85,9 +90,10 @@ def _convert(v: float, lsb: float, lo: float, hi: float, limit: float, noise: fl
 def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     r: FloatArray, rdot: FloatArray, rddot: FloatArray, xu: FloatArray, ab: FloatArray, ab_c: FloatArray,
     meas: FloatArray, meas_c: FloatArray, rows: FloatArray, sc: FloatArray, flags: IntArray, n_dac: FloatArray,
-    n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray, ch: FloatArray,
-    law_addr: IntArray, d0: FloatArray, i0: IntArray, d1: FloatArray, i1: IntArray, d2: FloatArray,
-    i2: IntArray, d3: FloatArray, i3: IntArray, out: FloatArray,
+    n_adc: FloatArray, n_fadc: FloatArray, n_w: FloatArray, n_f: FloatArray, ext: FloatArray,
+    nl_addr: IntArray, nd0: FloatArray, ni0: IntArray, nd1: FloatArray, ni1: IntArray, nd2: FloatArray,
+    ni2: IntArray, dt: float, law_addr: IntArray, d0: FloatArray, i0: IntArray, d1: FloatArray, i1: IntArray,
+    d2: FloatArray, i2: IntArray, d3: FloatArray, i3: IntArray, out: FloatArray,
 ) -> None:
     """Step the stage and the laws over len(r) samples; state arrays are updated in place.
 
@@ -98,7 +104,9 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     flags = [n_states, clamped, force ADC, delay, cached y, number of feed-forward laws, first
     output column, saturations DAC, ADC, force ADC, amplifier (incremented)]; noise: n_dac, n_w,
     n_f per sample, n_adc, n_fadc per conversion (one fewer with a cached y_k0, whose conversion is
-    done); ext rows = d_u, d_w; ch rows = Coleman–Hodgdon [b/a, a, c, K, u, η_h]; laws: the
+    done); ext rows = d_u, d_w; the stage's input non-linearities: the compiled forms in the first
+    flags[12] (at most MAX_NONLINEARITIES) slots, addresses nl_addr[j], arrays (ndj, nij), stepped
+    with u_a and dt once per sample, their d_u summed (2.34)–(2.36); laws: the
     compiled forms (nanopos_plant.compiled) in the first flags[11] (at most MAX_LAWS) slots: law j's
     step has the addresses law_addr[j] and runs on (dj, ij), once per sample with w = LAW_INPUTS
     (unused slots hold the zero law). Sample i goes to column flags[6] + i of out (rows of ROWS).
@@ -116,11 +124,14 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
     inv_sen = sc[2]
     u_prev = sc[3]
     n_laws = flags[11]
+    n_nl = flags[12]
+    g0: Any = nonlinearity_function(nl_addr[0, 0], nl_addr[0, 1])
+    g1: Any = nonlinearity_function(nl_addr[1, 0], nl_addr[1, 1])
+    g2: Any = nonlinearity_function(nl_addr[2, 0], nl_addr[2, 1])
     f0: Any = law_function(law_addr[0, 0], law_addr[0, 1])  # one indirect call per law and sample
     f1: Any = law_function(law_addr[1, 0], law_addr[1, 1])
     f2: Any = law_function(law_addr[2, 0], law_addr[2, 1])
     f3: Any = law_function(law_addr[3, 0], law_addr[3, 1])
-    n_ch = ch.shape[0]
     off = flags[4]  # ADC noise index = i - off
     xnext = np.empty(ns)
     w = np.empty(9)  # LAW_INPUTS: r, rdot, rddot, MEASUREMENT_CHANNELS
@@ -184,20 +195,16 @@ def _frame_kernel(  # one flat signature of arrays keeps numba's dispatch cheap
         flags[7] += s
         xu[ns] = v
         d_u = 0.0
-        if n_ch > 0:
+        if n_nl > 0:
             ua = 2 if clamped else 1
             u_a = 0.0
             for q in range(nv):
                 u_a += rows[ua, q] * xu[q]
-            for c in range(n_ch):
-                bound = ch[c, 0]
-                delta = u_a - ch[c, 4]
-                if delta > 0.0:
-                    ch[c, 5] = -bound + (ch[c, 5] + bound) * math.exp(-ch[c, 1] * delta)  # (2.23)
-                elif delta < 0.0:
-                    ch[c, 5] = bound + (ch[c, 5] - bound) * math.exp(ch[c, 1] * delta)  # (2.24)
-                ch[c, 4] = u_a
-                d_u += (ch[c, 2] / ch[c, 3] - 1.0) * u_a + ch[c, 5] / ch[c, 3]  # (2.36)
+            d_u += g0(nd0, ni0, u_a, dt)
+            if n_nl > 1:
+                d_u += g1(nd1, ni1, u_a, dt)
+                if n_nl > 2:
+                    d_u += g2(nd2, ni2, u_a, dt)
         d_u += ext[0, i]
         xu[ns + 1] = d_u
         xu[ns + 2] = n_w[i]
@@ -274,9 +281,13 @@ def unsupported_reason(loop: ClosedLoop) -> str | None:
     if stage is None:
         return (f"stage {type(loop.stage).__name__} is neither a SimulatedStage nor a wrapper whose "
                 "fused_stage() gives one now")
-    for nl in stage.kernel_view().nonlinearities:
-        if type(nl) is not ColemanHodgdon:
-            return f"input non-linearity {type(nl).__name__} has no compiled form (only Coleman-Hodgdon)"
+    nonlinearities = stage.kernel_view().nonlinearities
+    if len(nonlinearities) > MAX_NONLINEARITIES:
+        return f"{len(nonlinearities)} input non-linearities: the compiled frame steps at most {MAX_NONLINEARITIES}"
+    for nl in nonlinearities:
+        reason = no_compiled_form_reason(nl)
+        if reason is not None:
+            return f"input non-linearity: {reason}"
     laws = loop.feedforward + loop.feedback
     if len(laws) > MAX_LAWS:
         return f"{len(laws)} laws: the compiled frame steps at most {MAX_LAWS}"
@@ -287,12 +298,13 @@ def unsupported_reason(loop: ClosedLoop) -> str | None:
     return None
 
 
-def _law_forms(laws: Sequence[Any], n: int) -> list[CompiledForm] | None:
-    """The compiled forms of `laws` for a frame of n samples, or None if one has none now."""
-    if len(laws) > MAX_LAWS:
+def _forms(elements: Sequence[Any], n: int, slots: int) -> list[CompiledForm] | None:
+    """The compiled forms of `elements` for a frame of n samples, or None if one has none now (or
+    there are more than `slots`)."""
+    if len(elements) > slots:
         return None
     forms = []
-    for law in laws:
+    for law in elements:
         form = compiled_form(law, n)
         if form is None:
             return None
@@ -314,7 +326,6 @@ class _StagePlan:
     ab_c: FloatArray
     rows: FloatArray  # amplifier_unsaturated, applied_voltage, applied_voltage clamped
     sc: FloatArray  # the kernel's sc, constants filled in
-    ch: FloatArray  # Coleman–Hodgdon rows, filled per frame
 
 
 def _stage_plan_current(plan: _StagePlan | None, view: Any) -> bool:
@@ -339,7 +350,6 @@ def _stage_plan(view: Any) -> _StagePlan:
     return _StagePlan(
         key, np.ascontiguousarray(view.cd[_MEAS_ROWS].T), np.ascontiguousarray(view.cd_clamped[_MEAS_ROWS].T),
         np.ascontiguousarray(view.ab.T), np.ascontiguousarray(view.ab_clamped.T), rows, sc,
-        np.zeros((len(view.nonlinearities), 6)),
     )
 
 
@@ -353,16 +363,18 @@ class FusedRunner:
     def __init__(self) -> None:
         self._stage: _StagePlan | None = None
         self._zeros: dict[int, FloatArray] = {}  # d_u = d_w = 0 frames (the kernel only reads them)
-        self._flags = np.zeros(12, dtype=np.int64)
+        self._flags = np.zeros(13, dtype=np.int64)
         self._law_addr = np.zeros((MAX_LAWS, 2), dtype=np.int64)
+        self._nl_addr = np.zeros((MAX_NONLINEARITIES, 2), dtype=np.int64)
 
-    def _law_slots(self, forms: list[CompiledForm]) -> tuple[Any, ...]:
-        """The kernel's law arguments: addresses [MAX_LAWS, 2], then (data, index) per slot."""
-        addr = self._law_addr
+    @staticmethod
+    def _slots(forms: list[CompiledForm], addr: IntArray, empty: Any, role: str) -> tuple[Any, ...]:
+        """The kernel's arguments for a group of slots: addresses [slots, 2], then (data, index) per
+        slot (the empty ones hold `empty`, which is never called)."""
         slots: list[Any] = [addr]
-        for j in range(MAX_LAWS):
+        for j in range(addr.shape[0]):
             f = forms[j] if j < len(forms) else None
-            addr[j] = function_addresses(f.step if f is not None else zero_law_step)
+            addr[j] = function_addresses(f.step if f is not None else empty, role)
             slots += [f.data, f.index] if f is not None else [_ZERO, _ZERO_INDEX]
         return tuple(slots)
 
@@ -401,11 +413,10 @@ class FusedRunner:
         if stage is None:
             return None
         view = stage.kernel_view()
-        chs = view.nonlinearities
-        for nl in chs:
-            if type(nl) is not ColemanHodgdon:
-                return None
-        forms = _law_forms(loop.feedforward + loop.feedback, n)
+        nl_forms = _forms(view.nonlinearities, n, MAX_NONLINEARITIES)
+        if nl_forms is None:
+            return None
+        forms = _forms(loop.feedforward + loop.feedback, n, MAX_LAWS)
         if forms is None:
             return None
         sp = self._stage
@@ -422,7 +433,7 @@ class FusedRunner:
         else:
             r, rdot, rddot = (t if t.flags.c_contiguous and t.dtype == np.float64 else
                               np.ascontiguousarray(t, dtype=float) for t in traj)
-        slots = self._law_slots(forms)
+        slots = self._slots(forms, self._law_addr, zero_law_step, "law")
         cached = view.measured
         sc = sp.sc
         sc[0] = view.limit_v
@@ -437,6 +448,7 @@ class FusedRunner:
                      cached is not None, len(loop.feedforward), at)
         flags[7:] = 0
         flags[11] = len(forms)
+        flags[12] = len(nl_forms)
         n_meas = n - 1 if cached is not None else n  # a cached y_k0 was converted already
         fadc = view.force_adc
         ext: FloatArray | None
@@ -451,20 +463,18 @@ class FusedRunner:
             if ext is None:
                 ext = self._zeros[n] = np.zeros((2, n))
         assert ext is not None
-        ch = sp.ch
-        for c, nl in enumerate(chs):
-            ch[c] = nl.kernel_constants() + nl.kernel_state()  # type: ignore[attr-defined]
+        nl_slots = self._slots(nl_forms, self._nl_addr, zero_nonlinearity_step, "nonlinearity")
         _frame_kernel(  # type: ignore[call-arg]  # numba's Dispatcher stub takes no arguments
             r, rdot, rddot, view.xu, sp.ab, sp.ab_c, sp.meas, sp.meas_c, sp.rows, sc, flags,
             view.dac.draw_noise(n), view.adc.draw_noise(n_meas),
             fadc.draw_noise(n_meas) if fadc is not None else _ZERO, view.sensor_noise.draw(n),
-            view.force_noise.draw(n), ext, ch, *slots, out,
+            view.force_noise.draw(n), ext, *nl_slots, view.dt, *slots, out,
         )
         # hand the state back
         for form in forms:
             form.finish()
-        for c, nl in enumerate(chs):
-            nl.set_kernel_state(ch[c, 4], ch[c, 5])  # type: ignore[attr-defined]
+        for form in nl_forms:
+            form.finish()
         loop.delayed_command = float(sc[3])
         n_dac, n_adc, n_fadc, n_amp = int(flags[7]), int(flags[8]), int(flags[9]), int(flags[10])
         view.dac.saturations += n_dac
