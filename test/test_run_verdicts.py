@@ -111,7 +111,8 @@ def test_low_amplifier_limit_is_saturated_and_lost_messages_are_data_lost(tmp_pa
     _judge(judged, short, exp, True, True, log, said.append, "[1/1] di")
     # (the first frames of this ±5 V run may also be judged diverged: worse than data lost, not failed)
     assert judged.status != FAILED and DATA_LOST in statuses({"verdict": judged.verdict}), judged.reason
-    assert "analysis failed" not in judged.reason and "loop stopped" not in judged.reason and "the bag ends at sample 1000 of 5000" in judged.reason
+    assert "analysis failed" not in judged.reason and "loop stopped" not in judged.reason
+    assert "the bag ends at sample 1000 of 5000" in judged.reason
     assert "/clock 10/50 messages" in judged.reason
     assert any("tracking metrics" in item and "skip_s" in item for item in judged.verdict["not_checked"])
 
