@@ -17,8 +17,10 @@ line's output is the correctly delayed history straight away.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 DELAY_FILTERS = ("lagrange", "thiran")
@@ -177,6 +179,27 @@ class FractionalDelayLine:
         self._head = (self._head + 1) % self.capacity
         self._pending = None
 
+    # -- compiled form (nanopos_plant.compiled; a law embeds these layouts in its own arrays) ----------
+    def compiled_data(self) -> NDArray[np.float64]:
+        """data of `delay_line_read`/`delay_line_push`: [taps (L+1), denominator (L+1), Thiran's
+        y_{k-1..k-L} (L), pending output (1), buffer (capacity)], a copy of the present state."""
+        pending = 0.0 if self._pending is None else self._pending
+        return np.concatenate([self._taps, self._den, self._y_hist, [pending], self._buf]).astype(np.float64)
+
+    def compiled_index(self) -> NDArray[np.int64]:
+        """index of the same: [capacity, head, bulk, order L, 1 for Thiran, a read is pending]."""
+        return np.array([self.capacity, self._head, self._bulk, self.order, int(self.method == "thiran"),
+                         int(self._pending is not None)], dtype=np.int64)
+
+    def store_compiled(self, data: NDArray[np.float64], index: NDArray[np.int64]) -> None:
+        """Take the state back from the `compiled_data`/`compiled_index` layouts (views of a law's
+        arrays at the line's offsets) after compiled samples ran; the delay itself is unchanged."""
+        n = self.order
+        self._y_hist = np.array(data[2 * (n + 1):2 * (n + 1) + n], dtype=float)
+        self._buf[:] = data[3 * n + 3:3 * n + 3 + self.capacity]
+        self._head = int(index[1])
+        self._pending = float(data[3 * n + 2]) if index[5] else None
+
     def frequency_response(self, omega_t: NDArray[np.float64]) -> NDArray[np.complex128]:
         """H(e^{jΩ}) of the line at normalised frequencies Ω = ω/f_s (rad/sample)."""
         z1 = np.exp(-1j * np.asarray(omega_t, dtype=float))
@@ -184,3 +207,45 @@ class FractionalDelayLine:
         num = (self._taps[None, :] * z1[:, None] ** k[None, :]).sum(axis=1)
         den = (self._den[None, :] * z1[:, None] ** k[None, :]).sum(axis=1) if self.method == "thiran" else 1.0
         return np.asarray(z1**self._bulk * num / den, dtype=np.complex128)
+
+
+DELAY_LINE_INDEX_SIZE = 6  # len(FractionalDelayLine.compiled_index())
+
+
+@njit(cache=True)
+def delay_line_read(data: Any, base: int, index: Any, ibase: int) -> float:
+    """FractionalDelayLine.read on the `compiled_data` layout at data[base:] and the
+    `compiled_index` layout at index[ibase:]."""
+    order = index[ibase + 3]
+    ppend = base + 3 * order + 2
+    if index[ibase + 5] != 0:
+        return data[ppend]
+    capacity, head, bulk = index[ibase], index[ibase + 1], index[ibase + 2]
+    ptaps, pden, phist, pbuf = base, base + order + 1, base + 2 * (order + 1), ppend + 1
+    y = 0.0
+    for k in range(order + 1):  # taps at offsets bulk … bulk + L behind the sample about to be written
+        y += data[ptaps + k] * data[pbuf + (head - bulk - k) % capacity]  # Python's %: wraps around
+    if index[ibase + 4] != 0:  # Thiran: the all-pass's recursive part
+        acc = 0.0
+        for k in range(order):
+            acc += data[pden + 1 + k] * data[phist + k]
+        y -= acc
+    data[ppend] = y
+    index[ibase + 5] = 1
+    return y
+
+
+@njit(cache=True)
+def delay_line_push(data: Any, base: int, index: Any, ibase: int, x: float) -> None:
+    """FractionalDelayLine.push on the same layouts."""
+    y = delay_line_read(data, base, index, ibase)
+    order = index[ibase + 3]
+    capacity, head = index[ibase], index[ibase + 1]
+    phist = base + 2 * (order + 1)
+    if index[ibase + 4] != 0:
+        for k in range(order - 1, 0, -1):
+            data[phist + k] = data[phist + k - 1]
+        data[phist] = y
+    data[base + 3 * order + 3 + head] = x
+    index[ibase + 1] = (head + 1) % capacity
+    index[ibase + 5] = 0

@@ -21,9 +21,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from typing import Any
+
 import control
 import numpy as np
+from numba import njit
 
+from nanopos_plant.compiled import LAW_SIGNATURE, W_R, CompiledForm, w_index
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 
@@ -148,6 +152,21 @@ class PISquared:
         self._sigma2 = s2 + h / 6.0 * (a2 + 2 * b2 + 2 * c2 + d2)
         return u_c + p.feedforward_gain * r  # (3.57)
 
+    def compiled_form(self, samples: int) -> CompiledForm:
+        """The compiled face of `step` (nanopos_plant.compiled): the same operations in the same
+        order on data = [k_0, k_1, k_ε, μ, β_c, 1/K, h, σ_1, σ_2] and index = [saturated, column of
+        y_m in w]; `store()` hands σ and the `saturated` flag of the last step back."""
+        p = self._params
+        data = np.array([p.k0, p.k1, p.k_epsilon, p.threshold, p.feedback_limit_v, p.feedforward_gain,
+                         self._dt, self._sigma1, self._sigma2], dtype=np.float64)
+        index = np.array([int(self.saturated), w_index("displacement")], dtype=np.int64)
+
+        def store() -> None:
+            self._sigma1, self._sigma2 = float(data[_S1]), float(data[_S2])
+            self.saturated = bool(index[0])
+
+        return CompiledForm(pi_squared_step, data, index, store)
+
     def controller_lti(self) -> control.StateSpace:
         """Unsaturated linear part (3.56)+(3.57): u = C_pii(s)(r − y_m) + r/K; inputs [r, displacement].
 
@@ -168,3 +187,39 @@ class PISquared:
     def stage_requirements(self) -> dict[str, float]:
         """None: the law runs with whatever signal chain the stage has."""
         return {}
+
+
+# -- compiled form (nanopos_plant.compiled): data layout of PISquared.compiled_form -----------------
+_K0, _K1, _KE, _MU, _BETA, _FF, _H, _S1, _S2 = range(9)
+
+
+@njit(cache=True, inline="always")
+def _sat_nb(z: float) -> float:
+    return z if -1.0 <= z <= 1.0 else math.copysign(1.0, z)
+
+
+@njit(cache=True, inline="always")
+def _deriv_nb(data: Any, s1: float, s2: float, eps: float) -> tuple[float, float]:
+    mu = data[_MU]
+    varsigma = data[_K0] * s1 + data[_K1] * s2 + data[_KE] * eps  # (3.58)
+    return s2, -data[_K0] * s1 - data[_K1] * s2 + mu * _sat_nb(varsigma / mu)  # (3.59)
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def pi_squared_step(data: Any, index: Any, w: Any) -> float:
+    """PISquared.step on the `compiled_form` layout: u_p = u_c + r/K (3.57), σ advanced by RK4 (3.59)."""
+    r = w[W_R]
+    eps = w[index[1]] - r  # ε = y_m − r (3.58)
+    varsigma = data[_K0] * data[_S1] + data[_K1] * data[_S2] + data[_KE] * eps  # (3.58)
+    z = varsigma / data[_MU]
+    index[0] = 1 if abs(z) > 1.0 else 0
+    u_c = -data[_BETA] * _sat_nb(z)  # (3.60), (3.65)
+    h = data[_H]
+    s1, s2 = data[_S1], data[_S2]
+    a1, a2 = _deriv_nb(data, s1, s2, eps)
+    b1, b2 = _deriv_nb(data, s1 + 0.5 * h * a1, s2 + 0.5 * h * a2, eps)
+    c1, c2 = _deriv_nb(data, s1 + 0.5 * h * b1, s2 + 0.5 * h * b2, eps)
+    d1, d2 = _deriv_nb(data, s1 + h * c1, s2 + h * c2, eps)
+    data[_S1] = s1 + h / 6.0 * (a1 + 2 * b1 + 2 * c1 + d1)
+    data[_S2] = s2 + h / 6.0 * (a2 + 2 * b2 + 2 * c2 + d2)
+    return u_c + data[_FF] * r  # (3.57)

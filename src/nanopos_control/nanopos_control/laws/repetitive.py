@@ -31,10 +31,29 @@ from typing import Any, Protocol
 
 import control
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy import signal
 
-from nanopos_control.laws.fractional_delay import DELAY_FILTERS, FractionalDelayLine
+from nanopos_control.laws.fractional_delay import (
+    DELAY_FILTERS,
+    FractionalDelayLine,
+    delay_line_push,
+    delay_line_read,
+)
+from nanopos_plant.compiled import (
+    LAW_INPUTS,
+    LAW_SIGNATURE,
+    W_R,
+    CompiledForm,
+    compiled_form,
+    lti_data,
+    lti_index,
+    lti_output_update,
+    lti_state_slice,
+    lti_step,
+    w_index,
+)
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 
@@ -296,6 +315,59 @@ class RepetitiveControl:
         """τ̃_p·f_s realised by the delay line."""
         return self._line.delay_samples
 
+    # -- compiled form (nanopos_plant.compiled) ----------------------------------------------------
+    def compiled_form(self, samples: int) -> CompiledForm | None:
+        """The compiled face of `step`: the prefilter copy, the delay line, [Q; R] and the inner
+        law's LTI step embedded in one pair of arrays (layout: `_RC_*` below, `repetitive_step`).
+
+        None when the inner law has no compiled LTI form (its `compiled_form` missing, None, or a
+        step other than `lti_step`, e.g. PI² (3.58)–(3.65) inside RC): the compiled step can only
+        embed the dense LTI layout. `store()` hands back the delay line's history, the [Q; R] and
+        prefilter states, `last_plug_in`, `last_error` and the inner law's state (through the
+        inner form's own `store`).
+        """
+        inner = compiled_form(self.inner, samples)
+        if inner is None or inner.step is not lti_step:
+            return None
+        n = int(self._a.shape[0])
+        qr = np.concatenate([self._a.ravel(), self._b, self._c.ravel(), self._d, self._x, np.zeros(n)])
+        if self._pre is not None:
+            a, b, c, d = self._pre
+            pre = lti_data(a, b.reshape(-1, 1), c, np.array([d]), self._pre_x)
+            pre_index = lti_index(int(a.shape[0]), [W_R])
+        else:
+            pre, pre_index = np.zeros(0), np.zeros(0, dtype=np.int64)
+        line_data, line_index = self._line.compiled_data(), self._line.compiled_index()
+        blocks = [np.array([self.last_plug_in, self.last_error]), qr, pre, inner.data,
+                  np.zeros(len(LAW_INPUTS)), line_data]
+        offsets = np.cumsum([0] + [len(blk) for blk in blocks])
+        iblocks = [pre_index, inner.index, line_index]
+        ioffsets = _RC_HEADER + np.cumsum([0] + [len(blk) for blk in iblocks])
+        header = np.zeros(_RC_HEADER, dtype=np.int64)
+        header[_RC_NX], header[_RC_HAS_PRE] = n, int(self._pre is not None)
+        header[_RC_DISP], header[_RC_NW] = w_index("displacement"), len(LAW_INPUTS)
+        header[_RC_DQR], header[_RC_DPRE], header[_RC_DINNER] = offsets[1], offsets[2], offsets[3]
+        header[_RC_DW], header[_RC_DLINE] = offsets[4], offsets[5]
+        header[_RC_IPRE], header[_RC_IINNER], header[_RC_ILINE] = ioffsets[0], ioffsets[1], ioffsets[2]
+        data = np.concatenate(blocks).astype(np.float64)
+        index = np.concatenate([header, *iblocks]).astype(np.int64)
+        inner_slice = slice(offsets[3], offsets[4])
+        x_slice = slice(offsets[1] + n * n + n + 2 * n + 2, offsets[1] + n * n + n + 2 * n + 2 + n)
+        pre_slice = (lti_state_slice(int(self._pre[0].shape[0]), 1, int(offsets[2]))
+                     if self._pre is not None else None)
+        line_slice, line_islice = slice(offsets[5], offsets[6]), slice(ioffsets[2], ioffsets[3])
+
+        def store() -> None:
+            self.last_plug_in, self.last_error = float(data[0]), float(data[1])
+            self._x = data[x_slice].copy()
+            if pre_slice is not None:
+                self._pre_x = data[pre_slice].copy()
+            self._line.store_compiled(data[line_slice], index[line_islice])
+            inner.data[:] = data[inner_slice]
+            inner.finish()
+
+        return CompiledForm(repetitive_step, data, index, store)
+
     # -- per sample ----------------------------------------------------------------------------
     def reset(self) -> None:
         self._line.reset()
@@ -331,3 +403,60 @@ class RepetitiveControl:
         self.last_error = e
         p = self.plug_in(e)
         return self.inner.step(reference, dataclasses.replace(measurement, displacement=measurement.displacement - p))
+
+
+# -- compiled form: header of RepetitiveControl.compiled_form's index (data: [p_k, ē_k, blocks…]) --
+_RC_NX = 0  # order n of the discrete [Q; R]: data block [A (n×n), B (n), C (2×n), D (2), x (n), scratch (n)]
+_RC_HAS_PRE = 1  # 1 when the reference prefilter copy runs (its `lti_data` block at _RC_DPRE)
+_RC_DISP = 2  # column of y_m in w
+_RC_NW = 3  # length of the w copy handed to the inner law
+_RC_DQR, _RC_DPRE, _RC_DINNER, _RC_DW, _RC_DLINE = 4, 5, 6, 7, 8  # data offsets of the blocks
+_RC_IPRE, _RC_IINNER, _RC_ILINE = 9, 10, 11  # index offsets of the prefilter, inner law and line
+_RC_HEADER = 12
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def repetitive_step(data: Any, index: Any, w: Any) -> float:
+    """RepetitiveControl.step on the `compiled_form` layout: ē, p = Γ ē (Fig. 4.5a), then the inner
+    law on w with y_m − p (4.7)."""
+    disp = index[_RC_DISP]
+    y_m = w[disp]
+    if index[_RC_HAS_PRE] != 0:  # ē = W_a r − y_m (4.7)
+        e = lti_output_update(data, index[_RC_DPRE], index, index[_RC_IPRE], w) - y_m
+    else:
+        e = w[W_R] - y_m
+    data[1] = e
+    # p_k = (Γ ē)_k: z_k = delayed v, [q_k; p_k] = C x + D z, x ← A x + B z, v_k = ē_k + q_k (4.6)
+    dline, iline = index[_RC_DLINE], index[_RC_ILINE]
+    z = delay_line_read(data, dline, index, iline)
+    n = index[_RC_NX]
+    pa = index[_RC_DQR]
+    pb = pa + n * n
+    pc = pb + n
+    pd = pc + 2 * n
+    px = pd + 2
+    ps = px + n
+    q = 0.0
+    p = 0.0
+    for j in range(n):
+        q += data[pc + j] * data[px + j]
+        p += data[pc + n + j] * data[px + j]
+    q += data[pd] * z
+    p += data[pd + 1] * z
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += data[pa + i * n + j] * data[px + j]
+        data[ps + i] = acc + data[pb + i] * z
+    for i in range(n):
+        data[px + i] = data[ps + i]
+    delay_line_push(data, dline, index, iline, e + q)
+    data[0] = p
+    # the inner law acts on ē + p: it reads y_m − p (a copy of w in data; no allocation)
+    pw = index[_RC_DW]
+    nw = min(index[_RC_NW], w.shape[0])
+    for j in range(nw):
+        data[pw + j] = w[j]
+    wv = data[pw:pw + nw]
+    wv[disp] = y_m - p
+    return lti_output_update(data, index[_RC_DINNER], index, index[_RC_IINNER], wv)

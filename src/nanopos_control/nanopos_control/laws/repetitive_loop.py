@@ -15,6 +15,7 @@ from typing import Any
 from nanopos_control.laws.damping_integral import DampingIntegral
 from nanopos_control.laws.proportional_integral import ProportionalIntegral, ProportionalIntegralParams
 from nanopos_control.laws.repetitive import RepetitiveControl, RepetitiveParams
+from nanopos_plant.compiled import CompiledForm
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 TABLE_4_4_TAU_DELTA_25HZ = 3.07709e-4  # τ_δ, s, Table 4.4 at f_p = 25 Hz (thesis tuning, an input)
@@ -94,6 +95,10 @@ class RepetitiveLoop:
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
         return self.rc.step(reference, measurement)
+
+    def compiled_form(self, samples: int) -> CompiledForm | None:
+        """That of its RepetitiveControl (state stored back into it and into the inner law)."""
+        return self.rc.compiled_form(samples)
 
     @property
     def delay_samples(self) -> float:
