@@ -24,9 +24,10 @@ from nanopos_plant.models.samples import ReferenceSample, StageSample
 FS = 100e3
 UM = 1e-6
 # rounding: the compiled sums run in another order than numpy's dot products (a few ulps per sum);
-# the PI integrator and the RC internal model (|Q| ≤ 1) carry those differences on, so after a few
-# thousand samples they stay far below 1e-9 of the largest signal (observed ~1e-13).
-REL = 1e-9
+# the PI integrator and the RC internal model (|Q| ≤ 1) carry those differences on; over these runs
+# they stay below 1e-14 of the largest signal (observed), so 1e-11 leaves room for other BLAS
+# builds while a wrong term (≥ 1e-3 of the signal here) fails by eight orders of magnitude.
+REL = 1e-11
 
 
 def samples(n: int, seed: int, amplitude_m: float = 2 * UM, period_s: float = 1.2e-3,

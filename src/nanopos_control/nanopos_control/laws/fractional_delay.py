@@ -66,6 +66,9 @@ class FractionalDelayLine:
     then `line.push(x)`. Reading first lets the line sit inside a feedback loop (the RC
     internal model) without an algebraic loop, so the smallest delay is a little over one
     sample plus the interpolator's own centre.
+
+    Compiled face (nanopos_plant.compiled): a law embeds `compiled_data()`/`compiled_index()` in its
+    own arrays, calls `delay_line_read`/`delay_line_push` from its step and `store_compiled` after.
     """
 
     def __init__(

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
 from typing import Any
 
 import control
@@ -77,7 +76,10 @@ def _sat(z: float) -> float:
 
 
 class PISquared:
-    """Per-sample PI² law with conditional-integrator anti-windup and feed-forward (3.56)–(3.65)."""
+    """Per-sample PI² law with conditional-integrator anti-windup and feed-forward (3.56)–(3.65).
+
+    Has a compiled form (`compiled_form`, nanopos_plant.compiled) in every state: `pi_squared_step`.
+    """
 
     measurement_channels = ("displacement",)
 

@@ -199,6 +199,9 @@ class RepetitiveControl:
     `step` computes ē = r − y_m, p = Γ ē and returns inner.step(r + p, y). `measurement_channels`
     are the inner law's; `controller_lti()` is not offered (the internal model is a delay), use
     `gamma_response` / `nanopos_control.analysis_ch4` for frequency-domain analysis.
+
+    Has a compiled form (`compiled_form`, `repetitive_step`) when the inner law's compiled form is
+    the dense LTI step (PI, DI and every LinearControlLaw); None around any other law (e.g. PI²).
     """
 
     def __init__(self, params: RepetitiveParams, sample_rate_hz: float, inner: ErrorDrivenLaw) -> None:

@@ -61,6 +61,7 @@ class RepetitiveLoop:
     `set_params` applies a new period through `RepetitiveControl.set_period` (the delay line keeps
     its history) and the other RC parameters through `set_params`; the inner law's new gains are
     applied in place (state kept) and the RC block re-reads its reference prefilter.
+    `compiled_form` is the RC block's (PI and DI inner laws both have one).
     """
 
     def __init__(self, params: RepetitiveLoopParams, sample_rate_hz: float) -> None:
