@@ -15,6 +15,7 @@ from typing import Any
 from nanopos_control.laws.damping_integral import DampingIntegral
 from nanopos_control.laws.proportional_integral import ProportionalIntegral, ProportionalIntegralParams
 from nanopos_control.laws.repetitive import RepetitiveControl, RepetitiveParams
+from nanopos_plant.compiled import CompiledForm
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 TABLE_4_4_TAU_DELTA_25HZ = 3.07709e-4  # τ_δ, s, Table 4.4 at f_p = 25 Hz (thesis tuning, an input)
@@ -60,6 +61,7 @@ class RepetitiveLoop:
     `set_params` applies a new period through `RepetitiveControl.set_period` (the delay line keeps
     its history) and the other RC parameters through `set_params`; the inner law's new gains are
     applied in place (state kept) and the RC block re-reads its reference prefilter.
+    `compiled_form` is the RC block's (PI and DI inner laws both have one).
     """
 
     def __init__(self, params: RepetitiveLoopParams, sample_rate_hz: float) -> None:
@@ -94,6 +96,10 @@ class RepetitiveLoop:
 
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
         return self.rc.step(reference, measurement)
+
+    def compiled_form(self, samples: int) -> CompiledForm | None:
+        """That of its RepetitiveControl (state stored back into it and into the inner law)."""
+        return self.rc.compiled_form(samples)
 
     @property
     def delay_samples(self) -> float:
