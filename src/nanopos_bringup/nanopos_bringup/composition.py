@@ -242,6 +242,17 @@ class ComposedLoop:
             publish_statistics=lambda: statistics_pub.publish(self.stage.statistics_message()),
             fields=fields)
 
+    def frame_publishers(self) -> list[Any]:
+        """The reliable publishers of the loop's frames: measurement, statistics, /clock, events,
+        reference and every controller's actuation."""
+        return [*self.stage.loop_publishers(), self.trajectory.reference_publisher,
+                *(controller.actuation_publisher for controller in self.controllers)]
+
+    def readers_missing(self, wanted: int) -> list[str]:
+        """The frame topics with fewer than `wanted` matched subscriptions (a recorder subscribes to
+        its topics one by one: /<axis>/measurement can match before /<axis>/actuation does)."""
+        return [p.topic_name for p in self.frame_publishers() if p.get_subscription_count() < wanted]
+
     def wait_for_delivery(self, timeout_s: float = DELIVERY_TIMEOUT_S) -> list[str]:
         """Let reliable subscribers acknowledge every message before the process exits, /clock and
         the loop statistics included (issue 20 item 5). A reliable reader that missed a sample (the
@@ -252,11 +263,8 @@ class ComposedLoop:
         `timeout_s` in all; an acknowledged writer returns at once. Returns the topics some reader
         has not acknowledged in time."""
         deadline = time.monotonic() + timeout_s
-        stage = self.stage
-        publishers = [*stage.loop_publishers(), self.trajectory.reference_publisher,
-                      *(controller.actuation_publisher for controller in self.controllers)]
         late = []
-        for publisher in publishers:
+        for publisher in self.frame_publishers():
             if not publisher.wait_for_all_acked(Duration(seconds=max(0.0, deadline - time.monotonic()))):
                 late.append(publisher.topic_name)
         return late

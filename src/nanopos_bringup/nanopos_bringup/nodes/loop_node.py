@@ -103,6 +103,10 @@ def _ros_args(argv: list[str]) -> list[str]:
     return argv[argv.index("--ros-args"):]
 
 
+# after wait_for_subscriptions is met on /<axis>/measurement, the longest wait for the same count on
+# the loop's other frame topics (a recorder's subscriptions match one by one)
+READERS_TIMEOUT_S = 3.0
+
 def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
     composed = ComposedLoop(list(loop_node.values["nodes"]))
     try:
@@ -116,6 +120,16 @@ def run_composed(loop_node: LoopNode, executor: SingleThreadedExecutor) -> int:
                                     f"fs {fs:g} Hz, frame_size {n}")
         while rclpy.ok() and not stage.subscribers_ready():
             executor.spin_once(timeout_sec=0.05)
+        wanted = int(stage.applied["wait_for_subscriptions"])
+        if wanted:  # the reader of /<axis>/measurement may not have matched the other frame topics yet
+            deadline = time.monotonic() + READERS_TIMEOUT_S
+            while rclpy.ok() and composed.readers_missing(wanted) and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.02)
+            missing = composed.readers_missing(wanted)
+            if missing:
+                loop_node.get_logger().info(f"starting with fewer than {wanted} reader(s) on {', '.join(missing)} "
+                                            f"after {READERS_TIMEOUT_S:g} s (wait_for_subscriptions counts "
+                                            f"/{stage.axis}/measurement)")
         wall0 = last_drain = time.perf_counter()
         k_start = composed.k
         run_start, k_run_start, last_progress = wall0, composed.k, wall0
