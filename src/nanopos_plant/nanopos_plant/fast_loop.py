@@ -366,16 +366,23 @@ class FusedRunner:
         self._flags = np.zeros(13, dtype=np.int64)
         self._law_addr = np.zeros((MAX_LAWS, 2), dtype=np.int64)
         self._nl_addr = np.zeros((MAX_NONLINEARITIES, 2), dtype=np.int64)
+        self._slot_cache: dict[str, tuple[tuple[Any, ...], tuple[Any, ...]]] = {}
 
-    @staticmethod
-    def _slots(forms: list[CompiledForm], addr: IntArray, empty: Any, role: str) -> tuple[Any, ...]:
+    def _slots(self, forms: list[CompiledForm], addr: IntArray, empty: Any, role: str) -> tuple[Any, ...]:
         """The kernel's arguments for a group of slots: addresses [slots, 2], then (data, index) per
-        slot (the empty ones hold `empty`, which is never called)."""
+        slot (the empty ones hold `empty`, which is never called). Kept while the forms hand the same
+        step and arrays (a cached LTI form does, frame after frame)."""
+        key = (role, *(x for f in forms for x in (f.step, f.data, f.index)))
+        cached = self._slot_cache.get(role)
+        if cached is not None and len(cached[0]) == len(key) and all(a is b for a, b in zip(cached[0], key,
+                                                                                               strict=True)):
+            return cached[1]
         slots: list[Any] = [addr]
         for j in range(addr.shape[0]):
             f = forms[j] if j < len(forms) else None
             addr[j] = function_addresses(f.step if f is not None else empty, role)
             slots += [f.data, f.index] if f is not None else [_ZERO, _ZERO_INDEX]
+        self._slot_cache[role] = (key, tuple(slots))
         return tuple(slots)
 
     def run_frame(self, loop: ClosedLoop, n: int) -> LoopFrame | None:
