@@ -195,9 +195,12 @@ def _zero_form() -> CompiledForm:
     return CompiledForm(zero_law_step, np.zeros(1), np.zeros(1, dtype=np.int64))
 
 
-def law_forms(feedforward: list[Any], feedback: list[Any], n: int) -> tuple[CompiledForm, CompiledForm] | str:
+def law_forms(feedforward: list[Any], feedback: list[Any], n: int,
+              notes: list[str] | None = None) -> tuple[CompiledForm, CompiledForm] | str:
     """The compiled forms of at most one feed-forward and one feedback law (an empty slot: u = 0),
-    or the reason the reference loop cannot run them."""
+    or the reason the reference loop cannot run them. A node's port without a compiled form of
+    its own (it records what its law computes) is looked through to its `law`: u is the law's; what
+    was looked through is appended to `notes`."""
     if len(feedforward) > 1 or len(feedback) > 1:
         return "the reference loop takes one feed-forward and one feedback law"
     forms = []
@@ -206,6 +209,11 @@ def law_forms(feedforward: list[Any], feedback: list[Any], n: int) -> tuple[Comp
             forms.append(_zero_form())
             continue
         law = laws[0]
+        inner = getattr(law, "law", None)
+        if not callable(getattr(law, "compiled_form", None)) and callable(getattr(inner, "compiled_form", None)):
+            if notes is not None:
+                notes.append(f"{type(law).__name__} looked through to its law {type(inner).__name__}")
+            law = inner
         if not callable(getattr(law, "compiled_form", None)):
             return f"{type(law).__name__} has no compiled_form() on this branch"
         form = compiled_form(law, n)
@@ -221,7 +229,8 @@ class SchemeReference:
 
     def __init__(self, stage: Any, trajectory: Any, feedforward: list[Any], feedback: list[Any],
                  computational_delay: int, n: int) -> None:
-        forms = law_forms(feedforward, feedback, n)
+        self.notes: list[str] = []
+        forms = law_forms(feedforward, feedback, n, self.notes)
         if isinstance(forms, str):
             raise ValueError(forms)
         self.stage = StageArrays(stage, n)

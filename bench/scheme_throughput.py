@@ -104,9 +104,11 @@ class Result:
     reason: str | None = None
     rate_a: float = math.nan
     rate_b: float = math.nan
+    rate_b_cpu: float = math.nan  # (b) per CPU second of the loop process (what a starved process would reach)
     rate_c: float = math.nan
     rate_d: float = math.nan
     ref_reason: str | None = None
+    note: str | None = None
     max_rel_diff: float = math.nan
     check_samples: int = 0
     startup: dict[str, float] = field(default_factory=dict)
@@ -157,8 +159,7 @@ SCHEMES = (
 
 def parameter_file(scheme: Scheme, directory: Path) -> tuple[Path, Any, Any]:
     """The run's ROS parameter file, as `nanopos experiment run` writes it (duration 0, no events)."""
-    from nanopos_tools.experiment import (load_experiment, parse_experiment, resolve_experiment,
-                                          run_parameters_text)
+    from nanopos_tools.experiment import load_experiment, parse_experiment, resolve_experiment, run_parameters_text
 
     if scheme.experiment is not None:
         experiment = load_experiment(resolve_experiment(scheme.experiment))
@@ -243,9 +244,9 @@ def samples_for(rate: float, seconds: float, frame: int, cap: int) -> int:
 
 def identifier_copy(config: Any, reference: Any, fs: float) -> None:
     """(c) of DI + id.: the loop's reference, then the identifier kernel on the whole record at once."""
-    from nanopos_ident.frame_identifier import FrameIdentifier
-
     from reference_loop import OUT_ROWS
+
+    from nanopos_ident.frame_identifier import FrameIdentifier
 
     out, _ = reference.run()
     FrameIdentifier(config).process(0, out[OUT_ROWS.index("applied_voltage")], out[OUT_ROWS.index("displacement")], fs)
@@ -253,7 +254,6 @@ def identifier_copy(config: Any, reference: Any, fs: float) -> None:
 
 def measure_kernels(scheme: Scheme, params: Path, settings: Settings, result: Result) -> None:
     import rclpy
-
     from reference_loop import OUT_ROWS, SchemeReference
 
     names = ["stage", "trajectory", *result.nodes]
@@ -269,6 +269,8 @@ def measure_kernels(scheme: Scheme, params: Path, settings: Settings, result: Re
             ref_n = settings.check_samples
             ref = SchemeReference(loop0.stage, loop0.trajectory, loop0.feedforward, loop0.feedback,
                                   loop0.computational_delay, max(ref_n, 1))
+            if ref.notes:
+                result.note = "reference: " + "; ".join(ref.notes)
         except ValueError as error:
             result.ref_reason = str(error)
         finally:
@@ -303,16 +305,19 @@ def measure_kernels(scheme: Scheme, params: Path, settings: Settings, result: Re
                                             first.loop.feedback, first.loop.computational_delay, n_c)
             finally:
                 first.destroy()
+        def run_c() -> None:
+            assert timed_ref is not None
+            if ident_config is None:
+                timed_ref.run()
+            else:
+                identifier_copy(ident_config, timed_ref, fs)
+
         rates_a: list[float] = []
         rates_c: list[float] = []
-        for _ in range(settings.repeats):
+        for _ in range(settings.repeats):  # interleaved: a busy moment of the shared machine hits both
             rates_a.append(best_rate(lambda: kernels.step(n_a), n_a, 1))
             if timed_ref is not None:
-                reference = timed_ref
-                if ident_config is None:
-                    rates_c.append(best_rate(reference.run, n_c, 1))
-                else:
-                    rates_c.append(best_rate(lambda: identifier_copy(ident_config, reference, fs), n_c, 1))
+                rates_c.append(best_rate(run_c, n_c, 1))
         result.compiled = result.compiled and bool(loop.last_frame_compiled)
         result.rate_a = max(rates_a)
         result.rate_c = max(rates_c) if rates_c else math.nan
@@ -337,6 +342,7 @@ RUNNING = re.compile(r"\[(\d+\.\d+)\] \[loop\]: composed loop running")
 def measure_ros(params: Path, settings: Settings, result: Result, session: Any) -> None:
     """(b) and the start-up of one run (see the module docstring)."""
     import rclpy
+    from foxglove_overhead import group_cpu_s
 
     from nanopos_msgs.msg import LoopStatistics
     from nanopos_plant.nodes import topics
@@ -353,6 +359,7 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
                                      "-p", "real_time_factor:=0.0")
         seen: list[tuple[float, int, float]] = []  # (arrival, samples, frame_compute_time_max_s)
         first_at = math.inf
+        cpu0: tuple[int, float] | None = None  # (messages seen, loop CPU seconds) at the window's start
         deadline = launched + 120.0
         while time.monotonic() < deadline:
             got = reader.handle.take_message(LoopStatistics, False)
@@ -366,19 +373,24 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
                 first_at = now
                 deadline = now + settings.warm_s + settings.window_s
             seen.append((now, int(got[0].samples), float(got[0].frame_compute_time_max_s)))
+            if cpu0 is None and now >= first_at + settings.warm_s:
+                cpu0 = (len(seen) - 1, group_cpu_s(process.process.pid))
         alive = process.alive()
+        cpu1 = group_cpu_s(process.process.pid) if alive else math.nan
         process.stop()
         output = process.output()
         if not seen:
             result.ros_error = ("no loop statistics within 120 s" if alive else "the loop exited") + \
                 ": " + " | ".join(output.strip().splitlines()[-3:])
             return
-        window = [s for s in seen if s[0] >= first_at + settings.warm_s]
+        window = seen[cpu0[0]:] if cpu0 is not None else []
         if len(window) < 2:
             result.ros_error = f"only {len(window)} statistics messages in the window (loop alive: {alive})"
         else:
             (t0, k0, _), (t1, k1, _) = window[0], window[-1]
             result.rate_b = (k1 - k0) / (t1 - t0)
+            if cpu0 is not None and cpu1 > cpu0[1]:
+                result.rate_b_cpu = (k1 - k0) / (cpu1 - cpu0[1])
         match = RUNNING.search(output)
         result.startup = {"first_statistics_s": first_at - launched, "first_frame_compute_s": seen[0][2]}
         if match:
@@ -433,6 +445,10 @@ def print_table(results: list[Result]) -> list[tuple[bool, str]]:
                   f"and y_m {r.max_rel_diff:.1e}")
         else:
             print(f"    reference: n/a ({r.ref_reason})")
+        if math.isfinite(r.rate_b_cpu):
+            print(f"    (b) per CPU second of the loop process: {fmt(r.rate_b_cpu)} samples (wall: {fmt(r.rate_b)}/s)")
+        if r.note:
+            print(f"    {r.note}")
         if r.ros_error:
             print(f"    ROS run: {r.ros_error}")
         if r.startup:
@@ -475,6 +491,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import numba
 
+    from nanopos_tools.experiment import run_parameters
     from nanopos_tools.testing import RosTestSession
 
     session = RosTestSession()
@@ -490,9 +507,8 @@ def main(argv: list[str] | None = None) -> int:
             for key in wanted:
                 scheme = by_key[key]
                 params, experiment, run = parameter_file(scheme, Path(tmp))
-                from nanopos_tools.experiment import run_parameters
-
-                fs = float(run_parameters(experiment, run, False)["/**/trajectory"]["ros__parameters"]["sample_rate_hz"])
+                document = run_parameters(experiment, run, False)
+                fs = float(document["/**/trajectory"]["ros__parameters"]["sample_rate_hz"])
                 result = Result(scheme.key, scheme.label, fs, list(run.nodes))
                 measure_kernels(scheme, params, settings, result)
                 measure_ros(params, settings, result, session)
