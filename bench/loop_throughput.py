@@ -35,10 +35,12 @@ from typing import Any
 for _pkg in sorted((pathlib.Path(__file__).resolve().parents[1] / "src").iterdir()):
     if (_pkg / "setup.py").exists() and str(_pkg) not in sys.path:
         sys.path.insert(0, str(_pkg))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # bench/reference_loop.py
 
 import control  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
+from reference_loop import StageArrays, stage_advance, stage_measure  # noqa: E402
 
 from nanopos_control.laws.damping_integral import DampingIntegral, DampingIntegralParams  # noqa: E402
 from nanopos_control.laws.model_reference import ModelReferenceControl, ModelReferenceParams  # noqa: E402
@@ -92,35 +94,21 @@ def best_rate(run: Callable[[], Any], n: int, repeats: int = REPEATS) -> float:
 # the reference: the same mathematics as one tight loop
 # ------------------------------------------------------------------------------------------
 @njit(cache=True)
-def reference_loop(  # the fused frame's equations, specialised to one law on [r, y_m]
+def reference_loop(  # the fused frame's equations, specialised to one LTI law on [r, y_m]
     r: np.ndarray, xu: np.ndarray, ab_t: np.ndarray, ab_ct: np.ndarray, meas_t: np.ndarray,
     meas_ct: np.ndarray, amp_row: np.ndarray, ua_row: np.ndarray, ua_row_c: np.ndarray, k: np.ndarray,
     n_dac: np.ndarray, n_adc: np.ndarray, n_w: np.ndarray, n_f: np.ndarray, ch: np.ndarray,
     la: np.ndarray, lb: np.ndarray, lc: np.ndarray, ld: np.ndarray, lx: np.ndarray,
     xnext: np.ndarray, lxnext: np.ndarray, y: np.ndarray, out: np.ndarray,
 ) -> int:
-    """k = [limit, 1/g_amp, 1/k_s, DAC (Δ, lo, hi, lim), ADC (Δ, lo, hi, lim)]; ch = [b/a, a, c, K, u, η_h].
-    Returns the number of amplifier saturations."""
+    """The stage as bench/reference_loop.py's stage_measure / stage_advance (k, ch: StageArrays),
+    the law inlined as its matrices. Returns the number of amplifier saturations."""
     ns = xnext.shape[0]
-    nv = xu.shape[0]
     nl = lx.shape[0]
-    limit, inv_amp, inv_sen = k[0], k[1], k[2]
-    d_lsb, d_lo, d_hi = k[3], k[4], k[5]
-    a_lsb, a_lo, a_hi = k[7], k[8], k[9]
-    bound, decay, c_ch, g_ch = ch[0], ch[1], ch[2], ch[3]
-    u_ch, eta = ch[4], ch[5]
     clamped = False
     sats = 0
     for i in range(r.shape[0]):
-        mt = meas_ct if clamped else meas_t
-        for j in range(6):
-            y[j] = 0.0
-        for q in range(nv):
-            xq = xu[q]
-            for j in range(6):
-                y[j] += mt[q, j] * xq
-        v = min(max(y[0], a_lo), a_hi)
-        disp = (math.floor(v / a_lsb + 0.5) * a_lsb + n_adc[i]) * inv_sen
+        disp = stage_measure(xu, meas_ct if clamped else meas_t, k, n_adc[i], y)
         ri = r[i]
         u = ld[0] * ri + ld[1] * disp
         for p in range(nl):
@@ -132,49 +120,9 @@ def reference_loop(  # the fused frame's equations, specialised to one law on [r
             lxnext[p] = acc
         for p in range(nl):
             lx[p] = lxnext[p]
-        v = min(max(u * inv_amp, d_lo), d_hi)
-        xu[ns] = math.floor(v / d_lsb + 0.5) * d_lsb + n_dac[i]
-        row = ua_row_c if clamped else ua_row
-        u_a = 0.0
-        for q in range(nv):
-            u_a += row[q] * xu[q]
-        delta = u_a - u_ch
-        if delta > 0.0:
-            eta = -bound + (eta + bound) * math.exp(-decay * delta)  # (2.23)
-        elif delta < 0.0:
-            eta = bound + (eta - bound) * math.exp(decay * delta)  # (2.24)
-        u_ch = u_a
-        xu[ns + 1] = (c_ch / g_ch - 1.0) * u_a + eta / g_ch  # (2.36)
-        xu[ns + 2] = n_w[i]
-        xu[ns + 3] = n_f[i]
-        for p in range(ns):
-            xnext[p] = 0.0
-        for q in range(nv):
-            xq = xu[q]
-            for p in range(ns):
-                xnext[p] += ab_t[q, p] * xq
-        a_x = 0.0
-        a_xn = 0.0
-        for q in range(ns):
-            a_x += amp_row[q] * xu[q]
-            a_xn += amp_row[q] * xnext[q]
-        a_v = 0.0
-        for q in range(ns, nv):
-            a_v += amp_row[q] * xu[q]
-        if abs(a_xn + a_v) > limit or abs(a_x + a_v) > limit:
-            xu[ns + 5] = limit if a_xn + a_v > 0 else -limit
-            for p in range(ns):
-                xnext[p] = 0.0
-            for q in range(nv):
-                xq = xu[q]
-                for p in range(ns):
-                    xnext[p] += ab_ct[q, p] * xq
-            clamped = True
-            sats += 1
-        else:
-            clamped = False
-        for p in range(ns):
-            xu[p] = xnext[p]
+        clamped = stage_advance(xu, u, n_dac[i], n_w[i], n_f[i], ns, ab_t, ab_ct, amp_row, ua_row, ua_row_c,
+                                k, ch, clamped, xnext)
+        sats += 1 if clamped else 0
         out[0, i] = u
         out[1, i] = disp
         out[2, i] = y[5]
@@ -189,37 +137,23 @@ class Reference:
 
     def __init__(self, scheme: str, n: int) -> None:
         loop = make_loop(scheme)  # a fresh loop: same seed, same matrices, same noise
-        stage, law = loop.stage, loop.feedback[0]
-        view = stage.kernel_view()
-        if view.force_adc is not None or view.input_disturbance is not None or view.output_disturbance is not None:
-            raise ValueError("the reference loop covers the Table 3.1 chain without force ADC or disturbances")
-        rows = [OUT[name] for name in ("adc_displacement", "adc_force", "charge", "shunt_voltage",
-                                       "applied_voltage", "true_displacement")]
+        law = loop.feedback[0]
+        self.stage = StageArrays(loop.stage, n)
+        if self.stage.ch0.shape[0] != 1:
+            raise ValueError("the loop of this bench has one Coleman-Hodgdon model")
         self.r = loop.trajectory.frame(0, n)[0]
-        self.xu0 = view.xu.copy()
-        self.mats = (np.ascontiguousarray(view.ab.T), np.ascontiguousarray(view.ab_clamped.T),
-                     np.ascontiguousarray(view.cd[rows].T), np.ascontiguousarray(view.cd_clamped[rows].T),
-                     np.concatenate([view.amp_c, view.amp_d]), view.ua_row, view.ua_row_clamped)
-        self.k = np.array([view.limit_v, view.inv_amp_gain, view.inv_sensor_gain,
-                           *view.dac.kernel_constants(), *view.adc.kernel_constants()])
-        self.noise = (view.dac.draw_noise(n).copy(), view.adc.draw_noise(n).copy(),
-                      view.sensor_noise.draw(n).copy(), view.force_noise.draw(n).copy())
-        nl = view.nonlinearities[0]
-        assert isinstance(nl, ColemanHodgdon)
-        self.ch = np.array(nl.kernel_constants() + nl.kernel_state())
         a, b, c, d = law.discrete_matrices()
         self.law = (np.ascontiguousarray(a), np.ascontiguousarray(b), np.ascontiguousarray(c[0]),
                     np.ascontiguousarray(d[0]))
-        self.n_states = view.n_states
         self.n = n
 
     def run(self) -> tuple[np.ndarray, int]:
         """(out rows [u, y_m, w, u_a, v_f, q], amplifier saturations)."""
-        xu = self.xu0.copy()
+        s = self.stage
         lx = np.zeros(self.law[0].shape[0])
         out = np.empty((6, self.n))
-        sats = reference_loop(self.r, xu, *self.mats, self.k, *self.noise, self.ch.copy(), *self.law, lx,
-                              np.empty(self.n_states), np.empty(lx.shape[0]), np.empty(6), out)
+        sats = reference_loop(self.r, s.xu0.copy(), *s.mats, s.k, *s.noise, s.ch0.copy(), *self.law, lx,
+                              np.empty(s.n_states), np.empty(lx.shape[0]), np.empty(6), out)
         return out, sats
 
 
