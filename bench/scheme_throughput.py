@@ -103,6 +103,7 @@ class Result:
     compiled: bool = False
     reason: str | None = None
     rate_a: float = math.nan
+    rate_a_cpu: float = math.nan  # (a) per CPU second of this process
     rate_b: float = math.nan
     rate_b_cpu: float = math.nan  # (b) per CPU second of the loop process (what a starved process would reach)
     rate_c: float = math.nan
@@ -113,6 +114,7 @@ class Result:
     check_samples: int = 0
     startup: dict[str, float] = field(default_factory=dict)
     ros_error: str | None = None
+    kernel_error: str | None = None  # (a), (c), (d) could not be measured
 
 
 def hc_pi_document() -> dict[str, Any]:
@@ -227,12 +229,17 @@ class Kernels:
         self.composed.destroy()
 
 
-def best_rate(run: Callable[[], Any], n: int, repeats: int) -> float:
-    best = math.inf
+def best_rate(run: Callable[[], Any], n: int, repeats: int, cpu: list[float] | None = None) -> float:
+    """Samples/s of `run()` (n samples) on the wall clock, best of `repeats`; the best rate per CPU
+    second of this process is appended to `cpu` (a starved process shows it: the machine is shared)."""
+    best = best_cpu = math.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         run()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    if cpu is not None:
+        cpu.append(n / best_cpu if best_cpu > 0 else math.nan)
     return n / best
 
 
@@ -314,12 +321,14 @@ def measure_kernels(scheme: Scheme, params: Path, settings: Settings, result: Re
 
         rates_a: list[float] = []
         rates_c: list[float] = []
+        cpu_a: list[float] = []
         for _ in range(settings.repeats):  # interleaved: a busy moment of the shared machine hits both
-            rates_a.append(best_rate(lambda: kernels.step(n_a), n_a, 1))
+            rates_a.append(best_rate(lambda: kernels.step(n_a), n_a, 1, cpu_a))
             if timed_ref is not None:
                 rates_c.append(best_rate(run_c, n_c, 1))
         result.compiled = result.compiled and bool(loop.last_frame_compiled)
         result.rate_a = max(rates_a)
+        result.rate_a_cpu = max(cpu_a)
         result.rate_c = max(rates_c) if rates_c else math.nan
         # (d): the Python per-sample path of the same loop
         loop.compiled = False
@@ -337,6 +346,7 @@ def measure_kernels(scheme: Scheme, params: Path, settings: Settings, result: Re
 # (b): the composed ROS loop, its own process
 # ------------------------------------------------------------------------------------------
 RUNNING = re.compile(r"\[(\d+\.\d+)\] \[loop\]: composed loop running")
+LOGGED = re.compile(r"\[(\d+\.\d+)\] \[")  # any ROS log line's wall-clock stamp
 
 
 def measure_ros(params: Path, settings: Settings, result: Result, session: Any) -> None:
@@ -395,6 +405,9 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
         result.startup = {"first_statistics_s": first_at - launched, "first_frame_compute_s": seen[0][2]}
         if match:
             result.startup["loop_running_s"] = float(match.group(1)) - launched_wall
+        stamps = [float(m.group(1)) for m in LOGGED.finditer(output)]
+        if stamps:  # the first node's first line: python, rclpy and the nanopos modules imported
+            result.startup["first_log_line_s"] = min(stamps) - launched_wall
     finally:
         node.destroy_node()
         rclpy.shutdown()
@@ -409,6 +422,11 @@ def fmt(rate: float) -> str:
 
 def verdicts(r: Result) -> list[tuple[bool, str]]:
     target = REAL_TIME_FACTOR * r.fs
+    if r.kernel_error:
+        return [(r.rate_b >= target, f"{r.label}: (b) composed ROS loop >= {REAL_TIME_FACTOR:g}x real time at "
+                                     f"{r.fs / 1e3:g} kHz, {target:,.0f} samples/s ({fmt(r.rate_b)})"),
+                (False, f"{r.label}: (b) within {ROS_WITHIN:.0%} of (a): (a) not measured"),
+                (False, f"{r.label}: (a) compiled >= {REF_FRACTION:.0%} of (c): (a) not measured")]
     lines = [(r.rate_b >= target, f"{r.label}: (b) composed ROS loop >= {REAL_TIME_FACTOR:g}x real time at "
                                   f"{r.fs / 1e3:g} kHz, {target:,.0f} samples/s ({fmt(r.rate_b)})"),
              (r.rate_b >= (1 - ROS_WITHIN) * r.rate_a,
@@ -440,13 +458,16 @@ def print_table(results: list[Result]) -> list[tuple[bool, str]]:
     for r in results:
         print(f"{r.label}: nodes {', '.join(r.nodes)}; last_frame_compiled {r.compiled}; "
               f"compiled_unsupported_reason(): {r.reason}")
+        if r.kernel_error:
+            print(f"    (a), (c), (d) not measured: {r.kernel_error}")
         if math.isfinite(r.max_rel_diff):
             print(f"    reference vs (a) over {r.check_samples} samples from k = 0: max relative difference of u "
                   f"and y_m {r.max_rel_diff:.1e}")
         else:
             print(f"    reference: n/a ({r.ref_reason})")
         if math.isfinite(r.rate_b_cpu):
-            print(f"    (b) per CPU second of the loop process: {fmt(r.rate_b_cpu)} samples (wall: {fmt(r.rate_b)}/s)")
+            print(f"    per CPU second: (a) {fmt(r.rate_a_cpu)}, (b) {fmt(r.rate_b_cpu)} samples, b/a "
+                  f"{r.rate_b_cpu / r.rate_a_cpu:.2f} (what the loads of the shared machine leave out)")
         if r.note:
             print(f"    {r.note}")
         if r.ros_error:
@@ -454,8 +475,10 @@ def print_table(results: list[Result]) -> list[tuple[bool, str]]:
         if r.startup:
             s = r.startup
             running = f"{s['loop_running_s']:.2f} s" if "loop_running_s" in s else "(line not found)"
-            print(f"    ROS start-up: process start -> 'composed loop running' {running}, -> first statistics "
-                  f"message {s['first_statistics_s']:.2f} s; first frame's compute {s['first_frame_compute_s']:.2f} s")
+            first = f"{s['first_log_line_s']:.2f} s" if "first_log_line_s" in s else "(none)"
+            print(f"    ROS start-up: process start -> first log line {first}, -> 'composed loop running' {running}, "
+                  f"-> first statistics message {s['first_statistics_s']:.2f} s; first frame's compute "
+                  f"{s['first_frame_compute_s']:.2f} s")
     return checks
 
 
@@ -510,7 +533,10 @@ def main(argv: list[str] | None = None) -> int:
                 document = run_parameters(experiment, run, False)
                 fs = float(document["/**/trajectory"]["ros__parameters"]["sample_rate_hz"])
                 result = Result(scheme.key, scheme.label, fs, list(run.nodes))
-                measure_kernels(scheme, params, settings, result)
+                try:
+                    measure_kernels(scheme, params, settings, result)
+                except Exception as error:  # noqa: BLE001 - one scheme's failure is reported, the others run
+                    result.kernel_error = f"{type(error).__name__}: {error}"
                 measure_ros(params, settings, result, session)
                 results.append(result)
                 print(f"  {scheme.label}: done ({time.perf_counter() - started:.0f} s)", flush=True)
