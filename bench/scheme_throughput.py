@@ -349,8 +349,32 @@ RUNNING = re.compile(r"\[(\d+\.\d+)\] \[loop\]: composed loop running")
 LOGGED = re.compile(r"\[(\d+\.\d+)\] \[")  # any ROS log line's wall-clock stamp
 
 
-def measure_ros(params: Path, settings: Settings, result: Result, session: Any) -> None:
-    """(b) and the start-up of one run (see the module docstring)."""
+def measure_ros(params: Path, settings: Settings, result: Result, attempts: int = 3) -> None:
+    """(b) and the start-up of one run (see the module docstring), each run in a private ROS domain
+    of its own (nanopos_tools.testing.RosTestSession). The domain is another one if a loop of someone
+    else's shows up in it (the domains of the tests of other runs on this machine are drawn from the
+    same range): the measurement is repeated, at most `attempts` times."""
+    from nanopos_tools.testing import RosTestSession
+
+    for _ in range(attempts):
+        session = RosTestSession()
+        os.environ["ROS_DOMAIN_ID"] = str(session.domain_id)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        try:
+            foreign = ros_attempt(params, settings, result, session)
+        finally:
+            session.close()
+        if foreign is None:
+            return
+        said = f"ROS domain {session.domain_id}: {foreign}; measured again in another domain"
+        result.note = f"{result.note}; {said}" if result.note else said
+        result.rate_b = result.rate_b_cpu = math.nan
+        result.startup = {}
+    result.ros_error = f"another loop in each of {attempts} ROS domains tried: (b) not measured"
+
+
+def ros_attempt(params: Path, settings: Settings, result: Result, session: Any) -> str | None:
+    """One ROS run; returns what shows another loop's statistics in the domain (None: none did)."""
     import rclpy
     from foxglove_overhead import group_cpu_s
 
@@ -358,20 +382,23 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
     from nanopos_plant.nodes import topics
     from nanopos_plant.nodes.lockstep import LockstepCallbackGroup
 
+    topic = topics.axis_topic(AXIS, topics.DISPLAY_STATISTICS)
     rclpy.init()
     node = rclpy.create_node("scheme_throughput_bench")
     try:
-        reader = node.create_subscription(LoopStatistics, topics.axis_topic(AXIS, topics.DISPLAY_STATISTICS),
-                                          lambda _msg: None, topics.display_qos(),
+        reader = node.create_subscription(LoopStatistics, topic, lambda _msg: None, topics.display_qos(),
                                           callback_group=LockstepCallbackGroup())
         launched_wall, launched = time.time(), time.monotonic()
         process = session.start_node("nanopos_bringup", "loop", "--params-file", str(params),
                                      "-p", "real_time_factor:=0.0")
         seen: list[tuple[float, int, float]] = []  # (arrival, samples, frame_compute_time_max_s)
-        first_at = math.inf
+        first_at = first_wall = math.inf
         cpu0: tuple[int, float] | None = None  # (messages seen, loop CPU seconds) at the window's start
         deadline = launched + 120.0
+        publishers, counted = 0, 0.0
         while time.monotonic() < deadline:
+            if time.monotonic() - counted > 0.1:  # a second loop publishing the statistics in this domain?
+                publishers, counted = max(publishers, node.count_publishers(topic)), time.monotonic()
             got = reader.handle.take_message(LoopStatistics, False)
             if got is None:
                 if not process.alive():
@@ -380,19 +407,25 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
                 continue
             now = time.monotonic()
             if not seen:
-                first_at = now
+                first_at, first_wall = now, time.time()
                 deadline = now + settings.warm_s + settings.window_s
             seen.append((now, int(got[0].samples), float(got[0].frame_compute_time_max_s)))
             if cpu0 is None and now >= first_at + settings.warm_s:
                 cpu0 = (len(seen) - 1, group_cpu_s(process.process.pid))
         alive = process.alive()
         cpu1 = group_cpu_s(process.process.pid) if alive else math.nan
+        publishers = max(publishers, node.count_publishers(topic))
         process.stop()
         output = process.output()
+        match = RUNNING.search(output)
+        if publishers > 1:
+            return f"{publishers} publishers of {topic}"
+        if seen and (match is None or float(match.group(1)) > first_wall):
+            return "loop statistics arrived before this loop ran"
         if not seen:
             result.ros_error = ("no loop statistics within 120 s" if alive else "the loop exited") + \
                 ": " + " | ".join(output.strip().splitlines()[-3:])
-            return
+            return None
         window = seen[cpu0[0]:] if cpu0 is not None else []
         if len(window) < 2:
             result.ros_error = f"only {len(window)} statistics messages in the window (loop alive: {alive})"
@@ -401,13 +434,13 @@ def measure_ros(params: Path, settings: Settings, result: Result, session: Any) 
             result.rate_b = (k1 - k0) / (t1 - t0)
             if cpu0 is not None and cpu1 > cpu0[1]:
                 result.rate_b_cpu = (k1 - k0) / (cpu1 - cpu0[1])
-        match = RUNNING.search(output)
         result.startup = {"first_statistics_s": first_at - launched, "first_frame_compute_s": seen[0][2]}
         if match:
             result.startup["loop_running_s"] = float(match.group(1)) - launched_wall
         stamps = [float(m.group(1)) for m in LOGGED.finditer(output)]
         if stamps:  # the first node's first line: python, rclpy and the nanopos modules imported
             result.startup["first_log_line_s"] = min(stamps) - launched_wall
+        return None
     finally:
         node.destroy_node()
         rclpy.shutdown()
@@ -515,33 +548,29 @@ def main(argv: list[str] | None = None) -> int:
     import numba
 
     from nanopos_tools.experiment import run_parameters
-    from nanopos_tools.testing import RosTestSession
+    from nanopos_tools.testing import next_domain_id
 
-    session = RosTestSession()
-    os.environ["ROS_DOMAIN_ID"] = str(session.domain_id)
+    os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())  # (a)'s nodes in this process: a private domain too
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}, numba {numba.__version__}; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} (shared machine: best of "
           f"{settings.repeats}); {'--quick' if args.quick else 'full'} pass, ROS window {settings.window_s:g} s")
     started = time.perf_counter()
     results: list[Result] = []
-    try:
-        with tempfile.TemporaryDirectory(prefix="scheme-throughput-") as tmp:
-            for key in wanted:
-                scheme = by_key[key]
-                params, experiment, run = parameter_file(scheme, Path(tmp))
-                document = run_parameters(experiment, run, False)
-                fs = float(document["/**/trajectory"]["ros__parameters"]["sample_rate_hz"])
-                result = Result(scheme.key, scheme.label, fs, list(run.nodes))
-                try:
-                    measure_kernels(scheme, params, settings, result)
-                except Exception as error:  # noqa: BLE001 - one scheme's failure is reported, the others run
-                    result.kernel_error = f"{type(error).__name__}: {error}"
-                measure_ros(params, settings, result, session)
-                results.append(result)
-                print(f"  {scheme.label}: done ({time.perf_counter() - started:.0f} s)", flush=True)
-    finally:
-        session.close()
+    with tempfile.TemporaryDirectory(prefix="scheme-throughput-") as tmp:
+        for key in wanted:
+            scheme = by_key[key]
+            params, experiment, run = parameter_file(scheme, Path(tmp))
+            document = run_parameters(experiment, run, False)
+            fs = float(document["/**/trajectory"]["ros__parameters"]["sample_rate_hz"])
+            result = Result(scheme.key, scheme.label, fs, list(run.nodes))
+            try:
+                measure_kernels(scheme, params, settings, result)
+            except Exception as error:  # noqa: BLE001 - one scheme's failure is reported, the others run
+                result.kernel_error = f"{type(error).__name__}: {error}"
+            measure_ros(params, settings, result)
+            results.append(result)
+            print(f"  {scheme.label}: done ({time.perf_counter() - started:.0f} s)", flush=True)
     print()
     checks = print_table(results)
     print(f"\nload average at the end: {os.getloadavg()[0]:.1f}; whole bench {time.perf_counter() - started:.0f} s")
