@@ -27,9 +27,11 @@ Measured for each, in one process:
       (printed: `last_frame_compiled` and `compiled_unsupported_reason()`). DI + id.: run_frame per
       frame and the identifier kernel (FrameIdentifier.process) on each frame, as the node does.
   (b) the composed ROS loop: `nanopos run nanopos_bringup loop --ros-args --params-file <the file>`
-      (duration_s 0: until stopped, real_time_factor 0) in a private ROS domain; samples/s from the
-      loop's `samples` counter against arrival time of /x/display/loop_statistics (~10 Hz, so the
-      measuring process costs the loop nothing noticeable) over a window after the first second.
+      (duration_s 0: until stopped, real_time_factor 0) in a private ROS domain of its own (another
+      one, and the run again, if a second loop's statistics show up in it: other runs' tests draw
+      their domains from the same range); samples/s from the loop's `samples` counter against the
+      arrival time of /x/display/loop_statistics (~10 Hz, so the measuring process costs the loop
+      nothing noticeable) over a window after the first second.
       Also its start-up: process start to the loop's "composed loop running" log line (imports,
       node creation, parameter checks), to the first statistics message (first frame, numba cache
       load, discovery of this process' reader), and the first frame's compute time.
@@ -39,7 +41,9 @@ Measured for each, in one process:
       output is checked against (a)'s (max relative difference of u and y_m printed). DI + id.:
       the loop's reference, then FrameIdentifier.process of the whole record in one call.
   (d) the Python per-sample path (`compiled=False`), same loop.
-Rates are the best of a few repeats, (a) and (c) interleaved (the machine is shared).
+Rates are the best of a few repeats, (a) and (c) interleaved (the machine is shared). Beside the
+wall rates, (a) and (b) per CPU second of their process: on a loaded machine a process gets a
+share of a core, and the CPU ratio b/a is what the ROS loop itself costs.
 Targets (issue 21): (b) >= 2x real time at the scheme's rate; (b) within 20 % of (a); (a), compiled,
 >= 25 % of (c). A scheme whose (a) ran the Python path fails the last one (the target is that every
 scheme runs compiled); one without a reference shows "n/a" and why.
