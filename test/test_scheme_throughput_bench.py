@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,3 +88,31 @@ def test_reference_equals_closed_loop(bench_run: tuple[subprocess.CompletedProce
     for r in data["results"]:
         if r["ref_reason"] is not None:  # said why, not silently left out
             assert "compiled_form" in r["ref_reason"] or "reference loop" in r["ref_reason"]
+
+
+@pytest.mark.parametrize(("slot", "delay"), [("feedforward", 0), ("feedback", 1)])
+def test_reference_loop_slots_and_delay(slot: str, delay: int) -> None:
+    """bench/reference_loop.py's branches the shipped schemes do not all reach on every branch: a law
+    in the feed-forward slot (HC + PI's compensator) and the one-sample computational delay; each
+    against ClosedLoop.run of an identical loop from k = 0 (no ROS)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import loop_throughput
+    from reference_loop import OUT_ROWS, SchemeReference
+
+    from nanopos_plant.loop import ClosedLoop
+
+    def loop() -> ClosedLoop:
+        base = loop_throughput.make_loop("DI")  # Table 3.1 stage with hysteresis, DI of Table 3.6
+        return ClosedLoop(base.stage, base.trajectory, computational_delay=delay, **{slot: base.feedback})
+
+    under, twin = loop(), loop()
+    reference = SchemeReference(twin.stage, twin.trajectory, twin.feedforward, twin.feedback, delay, 3000)
+    out, _ = reference.run()
+    record = under.run(3000)
+    assert under.last_frame_compiled
+    for name in ("u_ff", "u", "u_dac", "displacement", "applied_voltage"):
+        expected = getattr(record, name)
+        scale = max(float(np.max(np.abs(expected))), 1e-300)
+        assert float(np.max(np.abs(out[OUT_ROWS.index(name)] - expected))) / scale < TOLERANCE, name
+    if slot == "feedback":
+        assert not np.any(out[OUT_ROWS.index("u_ff")])  # the empty slot gives u_ff = 0
