@@ -249,3 +249,8 @@ class SchemeReference:
                                 self.forms[0].step, ffd, ffi, self.forms[1].step, fbd, fbi, self.delay,
                                 np.empty(s.n_states), out)
         return out, int(sats)
+
+
+if __name__ == "__main__":  # `make bench` runs every bench/*.py
+    print("bench/reference_loop.py is the benches' shared reference loop: nothing to measure on its own "
+          "(see loop_throughput.py and scheme_throughput.py)")

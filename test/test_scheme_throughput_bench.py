@@ -40,7 +40,9 @@ def bench_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.Comp
                "--json", str(out)]
     # a loaded 2-core machine: a ROS loop process alone took 20 s to start in this session
     result = subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=ROOT)
-    assert result.returncode in (0, 1), f"bench failed ({result.returncode}):\n{result.stdout}\n{result.stderr}"
+    # 0: everything measured (the targets' PASS/FAIL are in the output; without --strict they do not
+    # set the exit code)
+    assert result.returncode == 0, f"bench failed ({result.returncode}):\n{result.stdout}\n{result.stderr}"
     return result, json.loads(out.read_text())
 
 
