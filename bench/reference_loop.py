@@ -20,10 +20,10 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numpy.typing import NDArray
 
-from nanopos_plant.compiled import CompiledForm, compiled_form, zero_law_step
+from nanopos_plant.compiled import LAW_FUNCTION, CompiledForm, compiled_form, zero_law_step
 from nanopos_plant.models.hysteresis import ColemanHodgdon
 from nanopos_plant.models.signal_chain import OUT
 
@@ -141,7 +141,17 @@ def stage_advance(xu: FloatArray, u_dac: float, n_dac_i: float, n_w_i: float, n_
     return now_clamped
 
 
-@njit(cache=True)
+_V = types.float64[::1]
+_M = types.float64[:, ::1]
+_IDX = types.int64[::1]
+# One explicit signature, the laws as numba's first-class function type (LAW_FUNCTION, as the loop
+# kernel calls them): compiled once and loaded from the on-disk cache by later processes. (Passed as
+# plain dispatchers, each law's step would type the function anew and miss the cache every run.)
+_SCHEME_REFERENCE = types.int64(_M, _V, _M, _M, _M, _M, _V, _V, _V, _V, _V, _V, _V, _V, _M,
+                                LAW_FUNCTION, _V, _IDX, LAW_FUNCTION, _V, _IDX, types.boolean, _V, _M)
+
+
+@njit(_SCHEME_REFERENCE, cache=True)
 def scheme_reference(  # the loop of ClosedLoop's sample cycle, one feed-forward and one feedback law
     ref: FloatArray, xu: FloatArray, ab_t: FloatArray, ab_ct: FloatArray, meas_t: FloatArray,
     meas_ct: FloatArray, amp_row: FloatArray, ua_row: FloatArray, ua_row_c: FloatArray, k: FloatArray,
