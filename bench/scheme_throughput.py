@@ -32,8 +32,9 @@ Measured for each, in one process:
       their domains from the same range); samples/s from the loop's `samples` counter against the
       arrival time of /x/display/loop_statistics (~10 Hz, so the measuring process costs the loop
       nothing noticeable) over a window after the first second.
-      Also its start-up: process start to the loop's "composed loop running" log line (imports,
-      node creation, parameter checks), to the first statistics message (first frame, numba cache
+      Also its start-up: process start to its first log line (the stage node's "stage ready":
+      imports, the loop and stage nodes created), to the loop's "composed loop running" (the other
+      nodes, their parameter checks), to the first statistics message (first frame, numba cache
       load, discovery of this process' reader), and the first frame's compute time.
   (c) the reference: the same mathematics as one tight numba function (bench/reference_loop.py:
       the stage's ZOH matrices, converters, noise and hysteresis, the laws through their compiled
@@ -442,7 +443,7 @@ def ros_attempt(params: Path, settings: Settings, result: Result, session: Any) 
         if match:
             result.startup["loop_running_s"] = float(match.group(1)) - launched_wall
         stamps = [float(m.group(1)) for m in LOGGED.finditer(output)]
-        if stamps:  # the first node's first line: python, rclpy and the nanopos modules imported
+        if stamps:  # the stage's 'stage ready': python, rclpy, nanopos imported, the loop and stage nodes made
             result.startup["first_log_line_s"] = min(stamps) - launched_wall
         return None
     finally:
