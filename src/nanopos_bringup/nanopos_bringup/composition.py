@@ -164,13 +164,11 @@ class ComposedLoop:
             port.reset()
 
     def _bind_frame(self) -> None:
-        """What the loop steps this frame: the stage or its guard, and each law itself (its port's
-        current law), so that the compiled fast path sees the kernels' own types."""
-        from nanopos_control.nodes.controller import LawPort
-
+        """What the loop steps this frame: the stage or its guard, and the laws' ports (each steps
+        its current law and offers that law's compiled form: nanopos_plant.compiled)."""
         self.loop.stage = cast(SimulatedStage, self.stage.guard.loop_stage())
-        self.loop.feedforward = [p.law if type(p) is LawPort else p for p in self._feedforward_ports]
-        self.loop.feedback = [p.law if type(p) is LawPort else p for p in self._feedback_ports]
+        self.loop.feedforward = list(self._feedforward_ports)
+        self.loop.feedback = list(self._feedback_ports)
 
     def _requirements_callback(self, controller: NanoposNode) -> Any:
         def forward(requirements: dict[str, Any]) -> None:
