@@ -45,6 +45,7 @@ from typing import Any
 
 import control
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from nanopos_control.laws.model_reference import (
@@ -53,13 +54,23 @@ from nanopos_control.laws.model_reference import (
     ModelReferenceMap,
     butterworth_polynomial,
 )
-from nanopos_ident.laws.integral_adaptive import IntegralAdaptiveLaw, IntegralAdaptiveParams
-from nanopos_ident.laws.prefilters import Chapter6PrefilterParams, signal_chain_filter
-from nanopos_ident.laws.projection import ParameterBounds
+from nanopos_ident.laws.integral_adaptive import IntegralAdaptiveLaw, IntegralAdaptiveParams, _cov_diag, ial_step
+from nanopos_ident.laws.prefilters import Chapter6PrefilterParams, signal_chain_filter, ss_step
+from nanopos_ident.laws.projection import (
+    CODE_COVARIANCE_FROZEN,
+    CODE_LOWER,
+    CODE_NONFINITE,
+    CODE_UPPER,
+    ParameterBounds,
+    describe_code,
+    project_step,
+)
 from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RegressorFilter, gain_matrix_to_si
+from nanopos_plant.compiled import LAW_SIGNATURE, W_R, CompiledForm, w_index
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 TWO_PI = 2.0 * math.pi
 STATUS_LEVELS = ("ok", "warn", "error")
 # The integral adaptive law integrates θ̇ = −Γ(Rθ + Q) with classical RK4, stable on the negative
@@ -68,6 +79,48 @@ STATUS_LEVELS = ("ok", "warn", "error")
 # become unstable"). The MRAC acts at 90 % of the bound.
 RK4_STABILITY_LIMIT = 2.785
 STABILITY_MARGIN = 0.9
+
+
+REASON_REGRESSOR = "non-finite regressor: pre-filter states reset, samples skipped"
+
+
+# The status reasons, shared by the Python step and the compiled form's store() (same words on both paths).
+def _reason_nonfinite_input(r: float, y: float, u_last: float) -> str:
+    return f"non-finite input (r={r}, y={y}): command held at {u_last:.6g} V"
+
+
+def _reason_diverged(u: float, limit: float) -> str:
+    return (f"control signal diverged (u = {u:.3g} V, limit {limit:g} V): "
+            "command held, law and adaptive law restarted from theta0")
+
+
+def _reason_blew_up(normalised_trace: float) -> str:
+    return (f"adaptive law blew up (normalised trace of R = {normalised_trace:.3g}): "
+            "restarted from the parameters in use")
+
+
+def _reason_stiff(stiffness: float) -> str:
+    return (f"adaptive law at its numerical stability limit (λ_max(ΓR)·T_s = "
+            f"{stiffness:.3g} > {STABILITY_MARGIN * RK4_STABILITY_LIMIT:.3g}, §6.4.2): "
+            "restarted from the parameters in use; reduce Γ or raise α_0")
+
+
+def _reason_rate(change: float, limit: float) -> str:
+    return (f"estimates diverging ({change:.3g}/s relative change > "
+            f"max_estimate_rate {limit:g}/s): adaptive law restarted from "
+            "the parameters in use, control law keeps its last good parameters")
+
+
+def _reason_rejected(estimator_reason: str) -> str:
+    return f"adaptive law numerically unstable ({estimator_reason}); control law keeps its last good parameters"
+
+
+def _reason_projected(estimator_reason: str) -> str:
+    return f"estimate projected to its bounds ({estimator_reason}); control law keeps its last good parameters"
+
+
+def _reason_map_refused(why: str) -> str:
+    return f"θ_p → θ̄_c refused, last good law kept: {why}"
 
 
 @dataclass(frozen=True)
@@ -401,7 +454,7 @@ class ModelReferenceAdaptiveControl:
         r = float(reference.position)
         y = float(measurement.displacement)
         if not (math.isfinite(r) and math.isfinite(y)):
-            self._flag("error", f"non-finite input (r={r}, y={y}): command held at {self._u_last:.6g} V")
+            self._flag("error", _reason_nonfinite_input(r, y, self._u_last))
             return self._u_last
         g = self._gains
         x = self._x
@@ -426,6 +479,18 @@ class ModelReferenceAdaptiveControl:
             self._update_law()
         return u
 
+    def compiled_form(self, samples: int, tracking: Any = None) -> CompiledForm:
+        """The compiled face of `step` (nanopos_plant.compiled, role "law"): `mrac_step` on a copy of
+        every state (filter bank, gains, frame buffer, regressor filters, adaptive law, counters);
+        `store()` writes them back, with the frame's status events, so that `theta_p`, `status`,
+        `controller_theta_p`, `design`, `estimator` and `last_trace` read what the Python step gives.
+
+        There is always one: every state of the law is reproduced. `samples` is not needed (the
+        form keeps the latest event per status level and the trace of the latest adaptive-law
+        block, whatever the frame length). `tracking`: a TrackingTally to update per sample too
+        (`mrac_tracking_step`, the MRAC node's TrackingPort)."""
+        return _build_compiled_form(self, tracking)
+
     def _recover(self, u: float) -> None:
         """The loop diverged: back to the nominal law at theta0, bank restarted holding the command."""
         theta0 = np.asarray(self._params.theta0, dtype=float)
@@ -438,8 +503,7 @@ class ModelReferenceAdaptiveControl:
         self._n_buf = 0
         self._regressor.reset()
         self._estimator.reset(theta0=theta0)
-        self._flag("error", f"control signal diverged (u = {u:.3g} V, limit {self._params.command_limit_v:g} V): "
-                            "command held, law and adaptive law restarted from theta0")
+        self._flag("error", _reason_diverged(u, self._params.command_limit_v))
 
     def _flush(self) -> None:
         """Run the buffered (u_k, y_k) through the regressor filters and the adaptive law (D.5)–(D.6)."""
@@ -451,7 +515,7 @@ class ModelReferenceAdaptiveControl:
         z, phi = self._regressor.batch(u, y)  # z = s² W_p y_m, φ = [W_r W_a W_p u, −s W_p y_m, −W_p y_m]
         if not (np.all(np.isfinite(phi)) and np.all(np.isfinite(z))):
             self._regressor.reset()
-            self._flag("error", "non-finite regressor: pre-filter states reset, samples skipped")
+            self._flag("error", REASON_REGRESSOR)
             return
         self._trace = self._estimator.batch(phi, z)  # projected to the bounds, non-finite rejected
 
@@ -494,37 +558,30 @@ class ModelReferenceAdaptiveControl:
                 est.reset(theta0=self._gains.theta_p)
                 self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
                 self._rejected_updates += 1
-                self._flag("error", f"adaptive law blew up (normalised trace of R = {normalised_trace:.3g}): "
-                                    "restarted from the parameters in use")
+                self._flag("error", _reason_blew_up(normalised_trace))
             elif stiffness > STABILITY_MARGIN * RK4_STABILITY_LIMIT:
                 # θ̇ = −Γ(Rθ + Q) is stiff: λ_max(ΓR)·T_s beyond the integrator's stability bound
                 est.reset(theta0=self._gains.theta_p)
                 self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
                 self._rejected_updates += 1
-                self._flag("error", f"adaptive law at its numerical stability limit (λ_max(ΓR)·T_s = "
-                                    f"{stiffness:.3g} > {STABILITY_MARGIN * RK4_STABILITY_LIMIT:.3g}, §6.4.2): "
-                                    "restarted from the parameters in use; reduce Γ or raise α_0")
+                self._flag("error", _reason_stiff(stiffness))
             elif change > p.max_estimate_rate:
                 est.reset(theta0=self._gains.theta_p)
                 self._last_counts = (0, 0)  # a restart zeroes the adaptive law's counts
                 self._rejected_updates += 1
-                self._flag("error", f"estimates diverging ({change:.3g}/s relative change > "
-                                    f"max_estimate_rate {p.max_estimate_rate:g}/s): adaptive law restarted from "
-                                    "the parameters in use, control law keeps its last good parameters")
+                self._flag("error", _reason_rate(change, p.max_estimate_rate))
             else:
                 if rejected_now:
                     self._rejected_updates += 1
-                    self._flag("error", f"adaptive law numerically unstable ({cur.reason}); "
-                                        "control law keeps its last good parameters")
+                    self._flag("error", _reason_rejected(cur.reason))
                 elif projected_now:
                     self._rejected_updates += 1
-                    self._flag("warn", f"estimate projected to its bounds ({cur.reason}); "
-                                       "control law keeps its last good parameters")
+                    self._flag("warn", _reason_projected(cur.reason))
                 else:
                     gains = self._map(est.theta)
                     if isinstance(gains, str):
                         self._rejected_updates += 1
-                        self._flag("error", f"θ_p → θ̄_c refused, last good law kept: {gains}")
+                        self._flag("error", _reason_map_refused(gains))
                     else:
                         self._gains = gains
                         self._updates += 1
@@ -565,3 +622,572 @@ class ModelReferenceAdaptiveControl:
             projected_samples=projected,
             rejected_samples=rejected,
         )
+
+
+# ------------------------------------------------------------------------------------------------
+# The compiled form (nanopos_plant.compiled, role "law"): `step` above run sample by sample in numba
+# ------------------------------------------------------------------------------------------------
+# Everything lives in one float64 array `data` and one int64 array `index`. Scalars sit at fixed
+# slots (D_*, I_*); the arrays (filter bank, gains, map pieces, adaptive-law state, regressor
+# filters, the frame buffer, scratch) are regions of `data` whose offsets are stored in index[R_*].
+# The adaptive law and the regressor filters run the same njit kernels as the Python path
+# (ial_step, _cov_diag, ss_step on the same frame buffer), so those numbers are bit-identical; the
+# control law's dot products and the (E.6) solve may differ from numpy/BLAS in the last bits.
+#
+# Status reasons cannot be formatted in numba: the step records, per level (warn, error), the kind
+# and the numbers of the latest event, and store() replays them through `_flag` in their order. The
+# frame status (latest event of the worst level, see `_flag`/`_compose`) is thereby the same.
+
+# index slots
+I_COL_R, I_COL_Y, I_ADAPTIVE, I_N_UPDATE, I_K, I_K_MAPPED, I_N_BUF, I_CAP = range(8)
+I_UPDATES, I_REJ_UPDATES, I_LAST_PROJ, I_LAST_REJ, I_TOTAL_PROJ, I_TOTAL_REJ = range(8, 14)
+I_HAS_PREV, I_E_PROJ, I_E_REJ, I_E_FROZEN, I_E_SEEN, I_E_LAST_CODE, I_E_LAST_FLAG = range(14, 21)
+I_LINEAR, I_NOMINAL_OK, I_GAINS_CHANGED, I_TRACE_LEN, I_EVENTS = range(21, 26)
+I_EV = 26  # two event slots (warn, error) × (kind, order, int payload): 26..31
+I_TALLY_SAMPLES, I_TALLY_NONFINITE = 32, 33
+I_NU, I_NY, I_NB, I_NM, I_NTH = 34, 35, 36, 37, 38  # orders: u filter, y filter, bank, (E.6) size, θ_1
+I_REG = 39
+# data slots
+D_U_LAST, D_LIMIT, D_FS, D_DT, D_KAPPA, D_TRACE_LIMIT, D_STIFF_LIMIT, D_MAX_RATE = range(8)
+D_KM, D_F4, D_W3, D_W, D_W2, D_W_Y, D_C0, D_DEN, D_TH3 = range(8, 17)
+D_NOM_W_Y, D_NOM_C0, D_NOM_DEN, D_NOM_TH3 = range(17, 21)
+D_EV = 21  # two event slots × 3 numbers: 21..26
+D_TALLY_SUM, D_TALLY_RMAX, D_CD_INT, D_DD_V = 27, 28, 29, 30
+D_NEW_W_Y, D_NEW_C0, D_NEW_DEN, D_NEW_TH3 = 31, 32, 33, 34
+D_HEAD = 35
+# data regions, in this order; the offset of region j is index[I_REG + j]
+_DATA_REGIONS = (
+    "ad", "bd", "cd", "dd", "x", "xn", "thp", "wx", "th1", "th2",
+    "nom_thp", "nom_wx", "nom_th1", "nom_th2", "theta0", "new_thp", "new_wx", "new_th1", "new_th2",
+    "s0", "s1", "s2", "p0", "p1", "p2", "ms", "mp", "est_s", "est_prev", "gamma", "sqrt_gamma",
+    "weight", "nw", "lower", "upper", "ua", "ub", "uc", "ud", "ux", "ya", "yb", "yc", "yd", "yx",
+    "uin", "uout", "yin", "yout", "buf", "block", "tr_theta", "tr_cov", "row3", "m33",
+)
+(R_AD, R_BD, R_CD, R_DD, R_X, R_XN, R_THP, R_WX, R_TH1, R_TH2,
+ R_NOM_THP, R_NOM_WX, R_NOM_TH1, R_NOM_TH2, R_THETA0, R_NEW_THP, R_NEW_WX, R_NEW_TH1, R_NEW_TH2,
+ R_S0, R_S1, R_S2, R_P0, R_P1, R_P2, R_MS, R_MP, R_EST_S, R_EST_PREV, R_GAMMA, R_SQRT_GAMMA,
+ R_WEIGHT, R_NW, R_LOWER, R_UPPER, R_UA, R_UB, R_UC, R_UD, R_UX, R_YA, R_YB, R_YC, R_YD, R_YX,
+ R_UIN, R_UOUT, R_YIN, R_YOUT, R_BUF, R_BLOCK, R_TR_THETA, R_TR_COV, R_ROW3, R_M33) = (
+    I_REG + j for j in range(len(_DATA_REGIONS)))
+I_CODES_OFF = I_REG + len(_DATA_REGIONS)  # index offset of the last block's codes (cap entries)
+I_HEAD = I_CODES_OFF + 1
+# event kinds (level: EV_PROJECTED is "warn", every other one "error")
+(EV_NONE, EV_NONFINITE_INPUT, EV_DIVERGED, EV_REGRESSOR, EV_BLEW_UP, EV_STIFF, EV_RATE, EV_REJECTED,
+ EV_PROJECTED, EV_MAP_REFUSED) = range(10)
+_N_EST = 17  # integral_adaptive's state: θ(3), R(9), Q(3), S, W
+
+
+@njit(cache=True)
+def _region(data: FloatArray, index: IntArray, slot: int, size: int) -> FloatArray:
+    """View of `size` entries of the data region whose offset index[slot] holds."""
+    start = index[slot]
+    return data[start:start + size]
+
+
+@njit(cache=True)
+def _event(data: FloatArray, index: IntArray, kind: int, f0: float, f1: float, f2: float, payload: int) -> None:
+    """Record the latest event of its level (store() turns it into the reason `_flag` gets)."""
+    slot = 0 if kind == EV_PROJECTED else 1
+    index[I_EVENTS] += 1
+    index[I_EV + 3 * slot] = kind
+    index[I_EV + 3 * slot + 1] = index[I_EVENTS]
+    index[I_EV + 3 * slot + 2] = payload
+    data[D_EV + 3 * slot] = f0
+    data[D_EV + 3 * slot + 1] = f1
+    data[D_EV + 3 * slot + 2] = f2
+
+
+@njit(cache=True)
+def _estimator_reset(data: FloatArray, index: IntArray, theta_slot: int) -> None:
+    """IntegralAdaptiveLaw.reset(theta0=θ of the region at theta_slot): state, inputs and counts."""
+    s = _region(data, index, R_EST_S, _N_EST)
+    th = _region(data, index, theta_slot, 3)
+    t0, t1, t2 = th[0], th[1], th[2]  # th may be a part of s's neighbours: read first
+    s[:] = 0.0
+    s[0], s[1], s[2] = t0, t1, t2
+    project_step(s[0:3], _region(data, index, R_LOWER, 3), _region(data, index, R_UPPER, 3))
+    index[I_HAS_PREV] = 0
+    index[I_E_PROJ] = index[I_E_REJ] = index[I_E_FROZEN] = index[I_E_SEEN] = 0
+    index[I_E_LAST_CODE] = index[I_E_LAST_FLAG] = 0
+
+
+@njit(cache=True)
+def _regressor_reset(data: FloatArray, index: IntArray) -> None:
+    _region(data, index, R_UX, index[I_NU])[:] = 0.0
+    _region(data, index, R_YX, index[I_NY])[:] = 0.0
+
+
+@njit(cache=True)
+def _flush_block(data: FloatArray, index: IntArray) -> None:
+    """ModelReferenceAdaptiveControl._flush: the buffered (u, y) through the regressor filters
+    (RegressorFilter.batch) and the adaptive law (IntegralAdaptiveLaw.batch, (D.5)–(D.6))."""
+    n = index[I_N_BUF]
+    index[I_N_BUF] = 0
+    if n == 0:
+        return
+    nu, ny = index[I_NU], index[I_NY]
+    ua = _region(data, index, R_UA, nu * nu).reshape((nu, nu))
+    ub = _region(data, index, R_UB, nu).reshape((nu, 1))
+    uc = _region(data, index, R_UC, nu).reshape((1, nu))
+    ud = _region(data, index, R_UD, 1).reshape((1, 1))
+    ux = _region(data, index, R_UX, nu)
+    ya = _region(data, index, R_YA, ny * ny).reshape((ny, ny))
+    yb = _region(data, index, R_YB, ny).reshape((ny, 1))
+    yc = _region(data, index, R_YC, 3 * ny).reshape((3, ny))
+    yd = _region(data, index, R_YD, 3).reshape((3, 1))
+    yx = _region(data, index, R_YX, ny)
+    uin = _region(data, index, R_UIN, 1)
+    uout = _region(data, index, R_UOUT, 1)
+    yin = _region(data, index, R_YIN, 1)
+    yout = _region(data, index, R_YOUT, 3)
+    cap = index[I_CAP]
+    buf = _region(data, index, R_BUF, 2 * cap)
+    block = _region(data, index, R_BLOCK, 4 * cap).reshape((cap, 4))
+    finite = True
+    for k in range(n):
+        uin[0] = buf[2 * k]
+        yin[0] = buf[2 * k + 1]
+        ss_step(ua, ub, uc, ud, ux, uin, uout)  # W_r W_a W_p u (ZOH)
+        ss_step(ya, yb, yc, yd, yx, yin, yout)  # [s² W_p, s W_p, W_p] y_m (FOH)
+        block[k, 0] = uout[0]
+        block[k, 1] = -yout[1]
+        block[k, 2] = -yout[2]
+        block[k, 3] = yout[0]  # φ = [W_r W_a W_p u, −s W_p y_m, −W_p y_m], z = s² W_p y_m (§5.3.1)
+        for j in range(4):
+            if not np.isfinite(block[k, j]):
+                finite = False
+    if not finite:
+        _regressor_reset(data, index)
+        _event(data, index, EV_REGRESSOR, 0.0, 0.0, 0.0, 0)
+        return
+    s = _region(data, index, R_EST_S, _N_EST)
+    prev = _region(data, index, R_EST_PREV, 4)
+    gamma = _region(data, index, R_GAMMA, 3)
+    nw = _region(data, index, R_NW, 3)
+    lower = _region(data, index, R_LOWER, 3)
+    upper = _region(data, index, R_UPPER, 3)
+    tr_theta = _region(data, index, R_TR_THETA, 3 * cap).reshape((cap, 3))
+    tr_cov = _region(data, index, R_TR_COV, 3 * cap).reshape((cap, 3))
+    row3 = _region(data, index, R_ROW3, 3)
+    codes = index[index[I_CODES_OFF]:index[I_CODES_OFF] + cap]
+    dt, kappa, linear = data[D_DT], data[D_KAPPA], index[I_LINEAR] != 0
+    for k in range(n):  # ial_run, the batch kernel of the Python path
+        code = 0
+        if index[I_HAS_PREV] != 0:
+            code = ial_step(s, prev, block[k], dt, kappa, gamma, nw, lower, upper, linear)
+        prev[:] = block[k]
+        index[I_HAS_PREV] = 1
+        codes[k] = code
+        for j in range(3):
+            tr_theta[k, j] = s[j]
+        _cov_diag(s, dt, row3)
+        for j in range(3):
+            tr_cov[k, j] = row3[j]
+    # RecursiveEstimator._record (status_from_codes's counts)
+    for k in range(n):
+        c = codes[k]
+        if c & CODE_NONFINITE:
+            index[I_E_REJ] += 1
+        if c & (7 * CODE_LOWER | 7 * CODE_UPPER):
+            index[I_E_PROJ] += 1
+        if c & CODE_COVARIANCE_FROZEN:
+            index[I_E_FROZEN] += 1
+        if c & ~CODE_COVARIANCE_FROZEN:
+            index[I_E_LAST_FLAG] = c
+    index[I_E_SEEN] += n
+    index[I_E_LAST_CODE] = codes[n - 1]
+    index[I_TRACE_LEN] = n
+
+
+@njit(cache=True)
+def _map_gains(data: FloatArray, index: IntArray, theta_slot: int) -> bool:
+    """`_map`: θ_p → θ → θ̄_c (E.5)–(E.6) folded into the bank, into the new_* regions; False when
+    it fails (store() asks `_map` for the reason: the same function gives the same words)."""
+    nb, nm, n = index[I_NB], index[I_NM], index[I_NTH]
+    th = _region(data, index, theta_slot, 3)
+    b0, a1, a0 = th[0], th[1], th[2]
+    if not (np.isfinite(b0) and np.isfinite(a1) and np.isfinite(a0)):
+        return False
+    k_p = b0 * data[D_F4] / data[D_W3]  # b_0 ω_c⁴ / ω^7 in s' (ModelReferenceMap.design)
+    if not (np.isfinite(k_p) and k_p != 0.0):
+        return False
+    a1s, a0s = a1 / data[D_W], a0 / data[D_W2]
+    ms = _region(data, index, R_MS, nm * nm)
+    mp = _region(data, index, R_MP, nm)
+    s0, s1, s2 = (_region(data, index, R_S0, nm * nm), _region(data, index, R_S1, nm * nm),
+                  _region(data, index, R_S2, nm * nm))
+    p0, p1, p2 = _region(data, index, R_P0, nm), _region(data, index, R_P1, nm), _region(data, index, R_P2, nm)
+    for i in range(nm * nm):
+        ms[i] = s0[i] + a1s * s1[i] + a0s * s2[i]  # S of (E.6), affine in (a_1, a_0)
+    for i in range(nm):
+        mp[i] = p0[i] + a1s * p1[i] + a0s * p2[i]
+    try:
+        tc = np.linalg.solve(ms.reshape((nm, nm)), mp)  # (E.6)
+    except Exception:  # singular S (never for Z_p = 1, see ModelReferenceMap)
+        return False
+    for i in range(nm):
+        if not np.isfinite(tc[i]):
+            return False
+    th1 = _region(data, index, R_NEW_TH1, n)
+    th2 = _region(data, index, R_NEW_TH2, n)
+    for i in range(n):
+        th1[i] = tc[i]
+        th2[i] = tc[n + i] / k_p
+    th3 = tc[2 * n] / k_p
+    c0 = data[D_KM] / k_p  # (E.5)
+    cd = _region(data, index, R_CD, nb * nb).reshape((nb, nb))
+    dd = _region(data, index, R_DD, nb * 2).reshape((nb, 2))
+    wx = _region(data, index, R_NEW_WX, nb)
+    ok = np.isfinite(c0)
+    for j in range(nb):
+        acc1 = 0.0
+        acc2 = 0.0
+        for i in range(n):
+            acc1 += th1[i] * cd[i, j]
+            acc2 += th2[i] * cd[n + i, j]
+        wx[j] = acc1 + acc2
+        ok = ok and np.isfinite(wx[j])
+    y1 = 0.0
+    y2 = 0.0
+    v1 = 0.0
+    v2 = 0.0
+    for i in range(n):
+        y1 += th1[i] * dd[i, 1]
+        y2 += th2[i] * dd[n + i, 1]
+        v1 += th1[i] * dd[i, 0]
+        v2 += th2[i] * dd[n + i, 0]
+    w_y = y1 + y2 + th3
+    den = 1.0 - v1 - v2  # algebraic loop through α/Λ's direct term
+    if not (ok and np.isfinite(w_y) and np.isfinite(den)) or abs(den) < 1e-6:
+        return False
+    thp = _region(data, index, R_NEW_THP, 3)
+    thp[0], thp[1], thp[2] = b0, a1, a0
+    data[D_NEW_W_Y], data[D_NEW_C0], data[D_NEW_DEN], data[D_NEW_TH3] = w_y, c0, den, th3
+    return True
+
+
+@njit(cache=True)
+def _use_gains(data: FloatArray, index: IntArray, prefix: int) -> None:
+    """Make the gains of the new_* (prefix 0) or nom_* (prefix 1) regions the ones in use."""
+    nb, n = index[I_NB], index[I_NTH]
+    if prefix == 0:
+        thp, wx, th1, th2 = R_NEW_THP, R_NEW_WX, R_NEW_TH1, R_NEW_TH2
+        w_y, c0, den, th3 = data[D_NEW_W_Y], data[D_NEW_C0], data[D_NEW_DEN], data[D_NEW_TH3]
+    else:
+        thp, wx, th1, th2 = R_NOM_THP, R_NOM_WX, R_NOM_TH1, R_NOM_TH2
+        w_y, c0, den, th3 = data[D_NOM_W_Y], data[D_NOM_C0], data[D_NOM_DEN], data[D_NOM_TH3]
+    _region(data, index, R_THP, 3)[:] = _region(data, index, thp, 3)
+    _region(data, index, R_WX, nb)[:] = _region(data, index, wx, nb)
+    _region(data, index, R_TH1, n)[:] = _region(data, index, th1, n)
+    _region(data, index, R_TH2, n)[:] = _region(data, index, th2, n)
+    data[D_W_Y], data[D_C0], data[D_DEN], data[D_TH3] = w_y, c0, den, th3
+    index[I_GAINS_CHANGED] = 1
+
+
+@njit(cache=True)
+def _restart_estimator(data: FloatArray, index: IntArray) -> None:
+    """est.reset(theta0=the θ_p in use); the adaptive law's counts restart at zero."""
+    _estimator_reset(data, index, R_THP)
+    index[I_LAST_PROJ] = index[I_LAST_REJ] = 0
+    index[I_REJ_UPDATES] += 1
+
+
+@njit(cache=True)
+def _update_law(data: FloatArray, index: IntArray) -> None:
+    """`_update_law`: flush, the checks on the adaptive law, and the map θ_p → θ̄_c (E.5)–(E.6)."""
+    _flush_block(data, index)
+    if index[I_ADAPTIVE] == 0:
+        return
+    n_proj, n_rej = index[I_E_PROJ], index[I_E_REJ]
+    rejected_now = n_rej > index[I_LAST_REJ]
+    projected_now = n_proj > index[I_LAST_PROJ]
+    index[I_TOTAL_PROJ] += max(0, n_proj - index[I_LAST_PROJ])
+    index[I_TOTAL_REJ] += max(0, n_rej - index[I_LAST_REJ])
+    index[I_LAST_PROJ], index[I_LAST_REJ] = n_proj, n_rej
+    s = _region(data, index, R_EST_S, _N_EST)
+    weight = _region(data, index, R_WEIGHT, 3)
+    trace = 0.0
+    for i in range(3):
+        trace += weight[i] * s[3 + 4 * i] * weight[i]  # diag of weight R weight, R = s[3:12] (D.6)
+    # λ_max(ΓR)·T_s; ΓR is similar to the symmetric Γ^½ R Γ^½ (R is symmetric to the bit)
+    finite = True
+    for i in range(9):
+        finite = finite and np.isfinite(s[3 + i])
+    stiffness = np.inf
+    if finite:
+        m33 = _region(data, index, R_M33, 9).reshape((3, 3))
+        sg = _region(data, index, R_SQRT_GAMMA, 3)
+        for i in range(3):
+            for j in range(3):
+                m33[i, j] = sg[i] * s[3 + 3 * i + j] * sg[j]
+        lam = np.linalg.eigvalsh(m33)
+        stiffness = max(abs(lam[0]), abs(lam[1]), abs(lam[2])) / data[D_FS]
+    thp = _region(data, index, R_THP, 3)
+    dt = max(index[I_K] - index[I_K_MAPPED], 1) / data[D_FS]
+    largest = -np.inf  # np.max of `_relative_rate`: NaN if any entry is NaN
+    for i in range(3):
+        rel = abs(s[i] - thp[i]) / max(abs(thp[i]), 1e-300)
+        if np.isnan(rel) or rel > largest:
+            largest = rel
+        if np.isnan(largest):
+            break
+    change = largest / dt
+    if not np.isfinite(trace) or trace > data[D_TRACE_LIMIT]:
+        _restart_estimator(data, index)
+        _event(data, index, EV_BLEW_UP, trace, 0.0, 0.0, 0)
+    elif stiffness > data[D_STIFF_LIMIT]:
+        _restart_estimator(data, index)
+        _event(data, index, EV_STIFF, stiffness, 0.0, 0.0, 0)
+    elif change > data[D_MAX_RATE]:
+        _restart_estimator(data, index)
+        _event(data, index, EV_RATE, change, 0.0, 0.0, 0)
+    elif rejected_now:
+        index[I_REJ_UPDATES] += 1
+        _event(data, index, EV_REJECTED, 0.0, 0.0, 0.0, index[I_E_LAST_FLAG])
+    elif projected_now:
+        index[I_REJ_UPDATES] += 1
+        _event(data, index, EV_PROJECTED, 0.0, 0.0, 0.0, index[I_E_LAST_FLAG])
+    elif _map_gains(data, index, R_EST_S):
+        _use_gains(data, index, 0)
+        index[I_UPDATES] += 1
+        index[I_K_MAPPED] = index[I_K]
+    else:
+        index[I_REJ_UPDATES] += 1
+        _event(data, index, EV_MAP_REFUSED, s[0], s[1], s[2], 0)
+
+
+@njit(cache=True)
+def _mrac_sample(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """`ModelReferenceAdaptiveControl.step` on w = LAW_INPUTS: control law (E.1), buffer, updates."""
+    r = w[index[I_COL_R]]
+    y = w[index[I_COL_Y]]
+    if not (np.isfinite(r) and np.isfinite(y)):
+        _event(data, index, EV_NONFINITE_INPUT, r, y, data[D_U_LAST], 0)
+        return data[D_U_LAST]
+    nb = index[I_NB]
+    x = _region(data, index, R_X, nb)
+    wx = _region(data, index, R_WX, nb)
+    cd = _region(data, index, R_CD, nb * nb)
+    acc = 0.0
+    out = 0.0
+    for j in range(nb):
+        acc += wx[j] * x[j]
+        out += cd[(nb - 1) * nb + j] * x[j]
+    v = (acc + data[D_W_Y] * y + data[D_C0] * r) / data[D_DEN]  # (E.1)
+    u = out + data[D_DD_V] * v  # u = (1/s) v (§6.4.1)
+    if not (np.isfinite(v) and np.isfinite(u) and abs(u) <= data[D_LIMIT]):
+        # `_recover`: nominal law, bank restarted holding the command, adaptive law from theta0
+        if index[I_NOMINAL_OK] != 0:
+            _use_gains(data, index, 1)
+        x[:] = 0.0
+        x[nb - 1] = data[D_U_LAST] / data[D_CD_INT]
+        index[I_N_BUF] = 0
+        _regressor_reset(data, index)
+        _estimator_reset(data, index, R_THETA0)
+        _event(data, index, EV_DIVERGED, u, 0.0, 0.0, 0)
+        return data[D_U_LAST]
+    ad = _region(data, index, R_AD, nb * nb)
+    bd = _region(data, index, R_BD, nb * 2)
+    xn = _region(data, index, R_XN, nb)
+    for i in range(nb):
+        acc = 0.0
+        for j in range(nb):
+            acc += ad[i * nb + j] * x[j]
+        xn[i] = acc + bd[2 * i] * v + bd[2 * i + 1] * y
+    x[:] = xn
+    data[D_U_LAST] = u
+    if index[I_ADAPTIVE] != 0:
+        nbuf = index[I_N_BUF]
+        buf = _region(data, index, R_BUF, 2 * index[I_CAP])
+        buf[2 * nbuf] = u
+        buf[2 * nbuf + 1] = y
+        index[I_N_BUF] = nbuf + 1
+        if nbuf + 1 == index[I_CAP]:
+            _flush_block(data, index)
+    index[I_K] += 1
+    n_update = index[I_N_UPDATE]
+    if n_update != 0 and index[I_K] % n_update == 0:
+        _update_law(data, index)
+    return u
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def mrac_step(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """The compiled form's step: u_a,k of the MRAC (`ModelReferenceAdaptiveControl.compiled_form`)."""
+    return _mrac_sample(data, index, w)
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def mrac_tracking_step(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """`mrac_step` and the tracking tally of TrackingPort (r − y of every sample, the node's status)."""
+    u = _mrac_sample(data, index, w)
+    r = w[index[I_COL_R]]
+    e = r - w[index[I_COL_Y]]
+    if np.isfinite(e):
+        data[D_TALLY_SUM] += e * e
+        if abs(r) > data[D_TALLY_RMAX]:
+            data[D_TALLY_RMAX] = abs(r)
+    else:
+        index[I_TALLY_NONFINITE] += 1
+    index[I_TALLY_SAMPLES] += 1
+    return u
+
+
+
+def _build_compiled_form(law: ModelReferenceAdaptiveControl, tally: Any) -> CompiledForm:
+    """data/index of the compiled step from the law's present state, and the store() that writes back."""
+    p = law.params
+    est = law.estimator
+    reg = law.regressor
+    nb, n = law._ad.shape[0], law.order
+    mapping = law.mapping
+    (s0, s1, s2), (p0, p1, p2) = mapping.sylvester_terms
+    nm = int(s0.shape[0])
+    w = mapping.frequency_scale
+    uf, yf = reg.input_filter, reg.output_filter
+    nu, ny = int(uf.a.shape[0]), int(yf.a.shape[0])
+    if uf.b.shape[1] != 1 or uf.c.shape[0] != 1 or yf.b.shape[1] != 1 or yf.c.shape[0] != 3:
+        raise ValueError("the MRAC regressor filters must be SISO (u) and 1-in/3-out (y)")
+    cap = int(law._buf.shape[0])
+    g = law._gains
+    nominal = law._map(np.asarray(p.theta0, dtype=float))
+    nom = nominal if not isinstance(nominal, str) else g
+    gamma = np.asarray(est._gamma, dtype=float)
+    nw = np.asarray(est._nw, dtype=float)
+
+    def gains_parts(gg: _Gains) -> list[FloatArray]:
+        return [gg.theta_p, gg.w_x, gg.design.theta1, gg.design.theta2]
+
+    regions: dict[str, Any] = {
+        "ad": law._ad, "bd": law._bd, "cd": law._cd, "dd": law._dd, "x": law._x, "xn": np.zeros(nb),
+        **dict(zip(("thp", "wx", "th1", "th2"), gains_parts(g), strict=True)),
+        **dict(zip(("nom_thp", "nom_wx", "nom_th1", "nom_th2"), gains_parts(nom), strict=True)),
+        "theta0": np.asarray(p.theta0, dtype=float),
+        "new_thp": np.zeros(3), "new_wx": np.zeros(nb), "new_th1": np.zeros(n), "new_th2": np.zeros(n),
+        "s0": s0, "s1": s1, "s2": s2, "p0": p0, "p1": p1, "p2": p2, "ms": np.zeros(nm * nm), "mp": np.zeros(nm),
+        "est_s": est.state, "est_prev": est._prev, "gamma": gamma, "sqrt_gamma": np.sqrt(gamma),
+        "weight": np.sqrt(np.asarray(est.params.normalization, dtype=float)), "nw": nw,
+        "lower": est._lower, "upper": est._upper,
+        "ua": uf.a, "ub": uf.b, "uc": uf.c, "ud": uf.d, "ux": uf.state,
+        "ya": yf.a, "yb": yf.b, "yc": yf.c, "yd": yf.d, "yx": yf.state,
+        "uin": np.zeros(1), "uout": np.zeros(1), "yin": np.zeros(1), "yout": np.zeros(3),
+        "buf": law._buf, "block": np.zeros(4 * cap), "tr_theta": np.zeros(3 * cap), "tr_cov": np.zeros(3 * cap),
+        "row3": np.zeros(3), "m33": np.zeros(9),
+    }
+    parts = [np.zeros(D_HEAD)]
+    offsets = []
+    at = D_HEAD
+    for name in _DATA_REGIONS:
+        arr = np.ascontiguousarray(regions[name], dtype=np.float64).ravel()
+        offsets.append(at)
+        parts.append(arr)
+        at += arr.size
+    data = np.concatenate(parts)
+    index = np.zeros(I_HEAD + cap, dtype=np.int64)
+    index[I_REG:I_REG + len(_DATA_REGIONS)] = offsets
+    index[I_CODES_OFF] = I_HEAD
+    index[I_COL_R], index[I_COL_Y] = W_R, w_index("displacement")
+    index[I_ADAPTIVE] = int(p.adaptive)
+    index[I_N_UPDATE] = int(p.controller_update_samples)
+    index[I_K], index[I_K_MAPPED], index[I_N_BUF], index[I_CAP] = law._k, law._k_mapped, law._n_buf, cap
+    index[I_UPDATES], index[I_REJ_UPDATES] = law._updates, law._rejected_updates
+    index[I_LAST_PROJ], index[I_LAST_REJ] = law._last_counts
+    index[I_TOTAL_PROJ], index[I_TOTAL_REJ] = law._total_counts
+    index[I_HAS_PREV] = int(est._has_prev)
+    index[I_E_PROJ], index[I_E_REJ], index[I_E_FROZEN] = est._n_proj, est._n_rej, est._n_frozen
+    index[I_E_SEEN], index[I_E_LAST_CODE], index[I_E_LAST_FLAG] = est._codes_seen, est._last_code, est._last_flag
+    index[I_LINEAR] = int(est._linear)
+    index[I_NOMINAL_OK] = int(not isinstance(nominal, str))
+    index[I_TRACE_LEN] = -1
+    index[I_NU], index[I_NY], index[I_NB], index[I_NM], index[I_NTH] = nu, ny, nb, nm, n
+    data[D_U_LAST], data[D_LIMIT] = law._u_last, p.command_limit_v
+    data[D_FS], data[D_DT], data[D_KAPPA] = law.sample_rate_hz, est.dt, est.params.forgetting_factor
+    data[D_TRACE_LIMIT] = 10.0 / p.forgetting_factor  # the blow-up bound of `_update_law`
+    data[D_STIFF_LIMIT] = STABILITY_MARGIN * RK4_STABILITY_LIMIT
+    data[D_MAX_RATE] = p.max_estimate_rate
+    data[D_KM] = mapping.k_m
+    data[D_F4], data[D_W3] = (mapping.filter_cutoff / w) ** 4, w**3  # k_p = b_0 (ω_c/ω)⁴/ω³ (design)
+    data[D_W], data[D_W2] = w, w**2
+    data[D_W_Y], data[D_C0], data[D_DEN], data[D_TH3] = g.w_y, g.c0, g.den, g.design.theta3
+    data[D_NOM_W_Y], data[D_NOM_C0], data[D_NOM_DEN], data[D_NOM_TH3] = nom.w_y, nom.c0, nom.den, nom.design.theta3
+    data[D_CD_INT], data[D_DD_V] = law._cd[-1, -1], law._dd[-1, 0]
+    if tally is not None:
+        data[D_TALLY_SUM], data[D_TALLY_RMAX] = tally.sum_sq, tally.reference_max_m
+        index[I_TALLY_SAMPLES], index[I_TALLY_NONFINITE] = tally.samples, tally.nonfinite
+
+    def region(name: str) -> FloatArray:
+        j = _DATA_REGIONS.index(name)
+        start = offsets[j]
+        return data[start:start + np.asarray(regions[name]).size]
+
+    def store() -> None:
+        law._x = region("x").copy()
+        law._u_last = float(data[D_U_LAST])
+        law._k, law._k_mapped, law._n_buf = int(index[I_K]), int(index[I_K_MAPPED]), int(index[I_N_BUF])
+        law._buf[:] = region("buf").reshape(law._buf.shape)
+        law._updates, law._rejected_updates = int(index[I_UPDATES]), int(index[I_REJ_UPDATES])
+        law._last_counts = (int(index[I_LAST_PROJ]), int(index[I_LAST_REJ]))
+        law._total_counts = (int(index[I_TOTAL_PROJ]), int(index[I_TOTAL_REJ]))
+        if index[I_GAINS_CHANGED]:
+            design = ModelReferenceDesign(
+                frequency_scale=w, theta1=region("th1").copy(), theta2=region("th2").copy(),
+                theta3=float(data[D_TH3]), c0=float(data[D_C0]), lambda_poly=mapping.lambda_poly,
+                sylvester_condition=float("nan"),  # `_map` skips the condition number too
+            )
+            law._gains = _Gains(design, region("thp").copy(), region("wx").copy(), float(data[D_W_Y]),
+                                float(data[D_C0]), float(data[D_DEN]))
+            index[I_GAINS_CHANGED] = 0
+        est.state = region("est_s").copy()
+        est._prev[:] = region("est_prev")
+        est._has_prev = bool(index[I_HAS_PREV])
+        est._n_proj, est._n_rej, est._n_frozen = int(index[I_E_PROJ]), int(index[I_E_REJ]), int(index[I_E_FROZEN])
+        est._codes_seen, est._last_code = int(index[I_E_SEEN]), int(index[I_E_LAST_CODE])
+        est._last_flag = int(index[I_E_LAST_FLAG])
+        uf.state[:] = region("ux")
+        yf.state[:] = region("yx")
+        m = int(index[I_TRACE_LEN])
+        if m >= 0:
+            law._trace = EstimateTrace(region("tr_theta").reshape(cap, 3)[:m].copy(),
+                                       region("tr_cov").reshape(cap, 3)[:m].copy(),
+                                       index[I_HEAD:I_HEAD + m].copy())
+            index[I_TRACE_LEN] = -1
+        slots = [slot for slot in (0, 1) if index[I_EV + 3 * slot] != EV_NONE]
+        for slot in sorted(slots, key=lambda q: int(index[I_EV + 3 * q + 1])):
+            kind = int(index[I_EV + 3 * slot])
+            f0, f1, f2 = (float(v) for v in data[D_EV + 3 * slot:D_EV + 3 * slot + 3])
+            law._flag("warn" if kind == EV_PROJECTED else "error",
+                      _event_reason(law, kind, f0, f1, f2, int(index[I_EV + 3 * slot + 2])))
+            index[I_EV + 3 * slot] = EV_NONE
+        if tally is not None:
+            tally.sum_sq, tally.reference_max_m = float(data[D_TALLY_SUM]), float(data[D_TALLY_RMAX])
+            tally.samples, tally.nonfinite = int(index[I_TALLY_SAMPLES]), int(index[I_TALLY_NONFINITE])
+
+    step = mrac_step if tally is None else mrac_tracking_step
+    return CompiledForm(step, data, index, store, role="law")
+
+
+def _event_reason(law: ModelReferenceAdaptiveControl, kind: int, f0: float, f1: float, f2: float,
+                  payload: int) -> str:
+    """The reason the Python path gives `_flag` for a compiled event (same helpers, same words)."""
+    if kind == EV_NONFINITE_INPUT:
+        return _reason_nonfinite_input(f0, f1, f2)
+    if kind == EV_DIVERGED:
+        return _reason_diverged(f0, law.params.command_limit_v)
+    if kind == EV_REGRESSOR:
+        return REASON_REGRESSOR
+    if kind == EV_BLEW_UP:
+        return _reason_blew_up(f0)
+    if kind == EV_STIFF:
+        return _reason_stiff(f0)
+    if kind == EV_RATE:
+        return _reason_rate(f0, law.params.max_estimate_rate)
+    if kind == EV_REJECTED:
+        return _reason_rejected(describe_code(payload))
+    if kind == EV_PROJECTED:
+        return _reason_projected(describe_code(payload))
+    if kind == EV_MAP_REFUSED:
+        why = law._map(np.array([f0, f1, f2]))  # the same map refuses again, with its own reason
+        if not isinstance(why, str):
+            why = "the compiled (E.6) map failed where the Python map does not (a rounding-level difference)"
+        return _reason_map_refused(why)
+    raise ValueError(f"unknown MRAC event kind {kind}")

@@ -133,3 +133,9 @@ class TrackingPort(LawPort):
             return float(u)
 
         self.step = step
+
+    def compiled_form(self, samples: int) -> Any:
+        """The law's compiled form (nanopos_plant.compiled) with this port's tally counted in the
+        same step (`mrac_tracking_step`); None when the law has none."""
+        get = getattr(self.law, "compiled_form", None)
+        return None if get is None else get(samples, tracking=self.tally)
