@@ -632,7 +632,8 @@ class ModelReferenceAdaptiveControl:
 # filters, the frame buffer, scratch) are regions of `data` whose offsets are stored in index[R_*].
 # The adaptive law and the regressor filters run the same njit kernels as the Python path
 # (ial_step, _cov_diag, ss_step on the same frame buffer), so those numbers are bit-identical; the
-# control law's dot products and the (E.6) solve may differ from numpy/BLAS in the last bits.
+# control law's dot products (summed in order, not by BLAS) and the (E.6) solve (LU written out,
+# not LAPACK) may differ from numpy's in the last bits.
 #
 # Status reasons cannot be formatted in numba: the step records, per level (warn, error), the kind
 # and the numbers of the latest event, and store() replays them through `_flag` in their order. The
@@ -800,6 +801,38 @@ def _flush_block(data: FloatArray, index: IntArray) -> None:
 
 
 @njit(cache=True)
+def _solve_in_place(a: FloatArray, b: FloatArray) -> bool:
+    """x = a⁻¹ b into b by LU with partial pivoting (what LAPACK's dgesv behind np.linalg.solve does),
+    `a` overwritten; False for an exactly zero pivot (numpy's "Singular matrix"). Written out: no
+    allocation per map, and numba's LAPACK binding alone takes ~20 s to compile."""
+    n = a.shape[0]
+    for k in range(n):
+        p = k
+        big = abs(a[k, k])
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > big:
+                big = abs(a[i, k])
+                p = i
+        if big == 0.0:
+            return False
+        if p != k:
+            for j in range(n):
+                a[k, j], a[p, j] = a[p, j], a[k, j]
+            b[k], b[p] = b[p], b[k]
+        for i in range(k + 1, n):
+            f = a[i, k] / a[k, k]
+            for j in range(k + 1, n):
+                a[i, j] -= f * a[k, j]
+            b[i] -= f * b[k]
+    for i in range(n - 1, -1, -1):
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc -= a[i, j] * b[j]
+        b[i] = acc / a[i, i]
+    return True
+
+
+@njit(cache=True)
 def _map_gains(data: FloatArray, index: IntArray, theta_slot: int) -> bool:
     """`_map`: θ_p → θ → θ̄_c (E.5)–(E.6) folded into the bank, into the new_* regions; False when
     it fails (store() asks `_map` for the reason: the same function gives the same words)."""
@@ -821,10 +854,9 @@ def _map_gains(data: FloatArray, index: IntArray, theta_slot: int) -> bool:
         ms[i] = s0[i] + a1s * s1[i] + a0s * s2[i]  # S of (E.6), affine in (a_1, a_0)
     for i in range(nm):
         mp[i] = p0[i] + a1s * p1[i] + a0s * p2[i]
-    try:
-        tc = np.linalg.solve(ms.reshape((nm, nm)), mp)  # (E.6)
-    except Exception:  # singular S (never for Z_p = 1, see ModelReferenceMap)
-        return False
+    if not _solve_in_place(ms.reshape((nm, nm)), mp):  # (E.6)
+        return False  # singular S (never for Z_p = 1, see ModelReferenceMap)
+    tc = mp
     for i in range(nm):
         if not np.isfinite(tc[i]):
             return False
