@@ -233,7 +233,12 @@ def test_compiled_manual_updates_and_a_full_buffer_equal_python() -> None:
     w = recorded_w()
     params = MracParams(theta0=WRONG, controller_update_samples=0)
     py, co = twin(params, w[:1500])
-    levels = run_frames(py, co, w[1500:9000], 2500)
+    levels = run_frames(py, co, w[1500:6500], 2500)
+    # a new reference frequency between two compiled frames rebuilds the pre-filter W_p (6.6) in place
+    new = replace(params, reference_frequency_hz=60.0)
+    py.set_params(new)
+    co.set_params(new)
+    levels += run_frames(py, co, w[6500:11500], 2500)
     assert co.status.updates == sum(level.startswith("ok") for level in levels) >= 1  # one map per boundary
 
 
