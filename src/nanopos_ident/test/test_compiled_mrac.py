@@ -296,3 +296,18 @@ def test_tracking_port_has_the_compiled_form_with_its_tally() -> None:
         assert a.sum_sq == pytest.approx(b.sum_sq, rel=1e-12)
         assert a.frame_done()[1:] == b.frame_done()[1:]
     assert tallies[1].samples == 0 and tallies[0].nonfinite == 0  # frame_done restarted both
+
+
+def test_compiled_fixed_parameter_mode_equals_python() -> None:
+    """adaptive = False: the MRC law at theta0, nothing buffered, no maps; then adaptation switched on
+    between two compiled frames continues from the same states."""
+    w = recorded_w()
+    params = MracParams(theta0=NO_PAYLOAD, adaptive=False)
+    py, co = twin(params, w[:FRAME])
+    run_frames(py, co, w[FRAME:3 * FRAME], FRAME)
+    assert co._n_buf == 0 and co.status.updates == 0
+    np.testing.assert_array_equal(co.theta_p, np.array(NO_PAYLOAD))
+    py.set_params(replace(params, adaptive=True))
+    co.set_params(replace(params, adaptive=True))
+    run_frames(py, co, w[3 * FRAME:6 * FRAME], FRAME)
+    assert co.status.updates > 0
