@@ -133,9 +133,12 @@ class TrackingPort(LawPort):
             return float(u)
 
         self.step = step
+        # the compiled-form contract (nanopos_plant.compiled): an instance attribute, as LawPort's own
+        # (which offers the bare law's form: without the tally the compiled frames would count nothing)
+        self.compiled_form = self.tracking_compiled_form
 
-    def compiled_form(self, samples: int) -> Any:
-        """The law's compiled form (nanopos_plant.compiled) with this port's tally counted in the
-        same step (`mrac_tracking_step`); None when the law has none."""
+    def tracking_compiled_form(self, samples: int) -> Any:
+        """The law's compiled form with this port's tally counted in the same step
+        (`mrac_tracking_step`); None when the law has none."""
         get = getattr(self.law, "compiled_form", None)
         return None if get is None else get(samples, tracking=self.tally)
