@@ -185,7 +185,9 @@ def no_compiled_form_reason(obj: Any, samples: int = 1) -> str | None:
 # ------------------------------------------------------------------------------------------
 # per-sample drivers: one form over many samples (tests and batch use)
 # ------------------------------------------------------------------------------------------
-@njit(cache=True)
+# explicit signatures with the function types: the step is called by address, so the drivers compile
+# once and stay cached (a dispatcher argument would recompile the whole step chain in every process)
+@njit(types.void(LAW_FUNCTION, _F, _I, types.float64[:, ::1], _F), cache=True)
 def _run_law(step: Any, data: FloatArray, index: IntArray, w: FloatArray, out: FloatArray) -> None:
     row = np.empty(w.shape[1])
     for k in range(w.shape[0]):
@@ -194,14 +196,14 @@ def _run_law(step: Any, data: FloatArray, index: IntArray, w: FloatArray, out: F
         out[k] = step(data, index, row)
 
 
-@njit(cache=True)
+@njit(types.void(NONLINEARITY_FUNCTION, _F, _I, _F, types.float64, _F), cache=True)
 def _run_nonlinearity(step: Any, data: FloatArray, index: IntArray, u_a: FloatArray, dt: float,
                       out: FloatArray) -> None:
     for k in range(u_a.shape[0]):
         out[k] = step(data, index, u_a[k], dt)
 
 
-@njit(cache=True)
+@njit(types.void(ESTIMATOR_FUNCTION, _F, _I, types.float64[:, ::1], _I), cache=True)
 def _run_estimator(step: Any, data: FloatArray, index: IntArray, w: FloatArray, out: IntArray) -> None:
     row = np.empty(w.shape[1])
     for k in range(w.shape[0]):
