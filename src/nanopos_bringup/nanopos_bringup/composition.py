@@ -211,18 +211,27 @@ class ComposedLoop:
         return frame, compute
 
     def publish(self, frame: LoopFrame) -> None:
+        """The frame on /<axis>/measurement, reference, actuation and /clock — each only while it has
+        a reader: building and publishing the messages costs more than a compiled frame of 100 samples
+        (~0.3 ms against ~0.1 ms), and a frame nobody reads is lost to nobody (the topics are volatile;
+        a reader that joins gets the frames from then on, as it would anyway)."""
         fs, k0 = self.stage.sample_rate_hz, frame.k0
-        self.stage.publish_measurement(frames.MeasurementArrays(
-            k0, fs, displacement=frame.displacement, force_voltage=frame.force_voltage, charge=frame.charge,
-            shunt_voltage=frame.shunt_voltage, applied_voltage=frame.applied_voltage,
-            true_displacement=frame.true_displacement))
-        self.trajectory.publish_frame(frames.ReferenceArrays(k0, fs, frame.r, frame.rdot, frame.rddot))
-        if self._actuation_node is not None:
-            self._actuation_node.publish_actuation(frames.ActuationArrays(
-                k0, fs, frame.u, frame.u_ff, frame.u_dac / self._amplifier_gain))
+        stage = self.stage
+        if stage.measurement_publisher.get_subscription_count():
+            stage.publish_measurement(frames.MeasurementArrays(
+                k0, fs, displacement=frame.displacement, force_voltage=frame.force_voltage, charge=frame.charge,
+                shunt_voltage=frame.shunt_voltage, applied_voltage=frame.applied_voltage,
+                true_displacement=frame.true_displacement))
+        if self.trajectory.reference_publisher.get_subscription_count():
+            self.trajectory.publish_frame(frames.ReferenceArrays(k0, fs, frame.r, frame.rdot, frame.rddot))
+        node = self._actuation_node
+        if node is not None and node.actuation_publisher.get_subscription_count():
+            node.publish_actuation(frames.ActuationArrays(k0, fs, frame.u, frame.u_ff,
+                                                          frame.u_dac / self._amplifier_gain))
         for controller in self.controllers:
             controller.on_frame(k0, frame.n)  # per-frame state of the scheme nodes (estimates, ...)
-        self.stage.publish_clock(k0 + frame.n)
+        if stage.clock_publisher.get_subscription_count():
+            stage.publish_clock(k0 + frame.n)
 
     def display_tap(self, node: Node, display_rate_hz: float) -> DisplayTap:
         """/<axis>/display and /<axis>/display/loop_statistics on `node`, fed by the returned tap

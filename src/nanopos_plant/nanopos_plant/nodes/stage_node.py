@@ -543,6 +543,16 @@ class StageNode(NanoposNode):
         """The parameter values in force (applied at the last frame boundary); not to be changed."""
         return self._applied
 
+    @property
+    def measurement_publisher(self) -> Any:
+        """The /<axis>/measurement publisher (frames)."""
+        return self._measurement_pub
+
+    @property
+    def clock_publisher(self) -> Any:
+        """The /clock publisher."""
+        return self._clock_pub
+
     def loop_publishers(self) -> list[Any]:
         """The reliable publishers of the loop's samples (/<axis>/measurement, loop_statistics,
         /clock, stage_events), whose last messages a composed loop waits to be acknowledged."""
