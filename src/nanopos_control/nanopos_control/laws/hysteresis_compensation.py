@@ -31,9 +31,11 @@ from dataclasses import dataclass, fields
 
 import control
 import numpy as np
+from numba import njit
 from scipy.signal import bilinear
 from scipy.special import lambertw
 
+from nanopos_plant.compiled import LAW_SIGNATURE, W_R, W_RDOT, CompiledForm, FloatArray, IntArray, w_index
 from nanopos_plant.models.hysteresis import ColemanHodgdonParams
 from nanopos_plant.models.samples import MEASUREMENT_CHANNELS, ReferenceSample, StageSample
 
@@ -361,3 +363,291 @@ class HysteresisCompensation:
         if ki == 0.0:
             return control.ss([], [], [], [[1.0 / gain, 0.0]])
         return control.ss([[0.0]], [[ki, -ki]], [[1.0]], [[1.0 / gain, 0.0]])
+
+    # -- the compiled face (nanopos_plant.compiled, issue 21 item 1) -------------------------
+    def compiled_form(self, samples: int, record_disturbance: bool = False) -> CompiledForm:
+        """The compiled face of `step`: `hysteresis_step` on this law's parameters and whole state
+        (estimates, covariances, observer, integral, filters, rejection count), all of it handed
+        back by `store()`. Every setting has its compiled branch (compensate, adapt_hysteresis,
+        adapt_gain, high-pass, voltage_derivative, integral action, smoothing), so a form exists
+        in every state.
+
+        With `record_disturbance`, the step is `hysteresis_recording_step` and `data` ends in a
+        trace of `samples` slots receiving d̂_u = η̂/K̂ − u_h of each sample (2.34) (NaN while
+        `compensate` is off), as `DisturbanceRecordingPort` records it; read with
+        `recorded_disturbance(form)`.
+
+        The compiled observer computes W(z) with its own Halley iteration (`lambert_w0`), not
+        scipy's `lambertw`: the two agree to a few ulps, so the compiled state follows the Python
+        one to rounding, not bit for bit."""
+        p = self._params
+        trace = max(int(samples), 0) if record_disturbance else 0
+        data = np.zeros(_D_TRACE + trace)
+        data[_D_FS], data[_D_DT] = self.sample_rate_hz, self._dt
+        data[_D_LAM], data[_D_LAMK], data[_D_SMOOTH] = self._lam, self._lam_k, self._smooth
+        data[_D_KI], data[_D_COVLIM], data[_D_GAINCOV0] = p.integral_gain, p.covariance_limit, p.gain_initial_covariance
+        data[_D_THSCALE:_D_THSCALE + 3] = self._theta_scale
+        data[_D_GAINSCALE] = self._gain_scale
+        data[_D_THETA_S:_D_THETA_S + 3] = self._theta_s
+        data[_D_THETA_C:_D_THETA_C + 3] = self._theta_c
+        data[_D_COV:_D_COV + 9] = self._cov.reshape(9)
+        data[_D_GAIN_S], data[_D_GAIN_COV] = self._gain_s, self._gain_cov
+        data[_D_A], data[_D_B], data[_D_C], data[_D_ETA] = self._a, self._b, self._c, self._eta_h
+        data[_D_VPREV], data[_D_UC], data[_D_UPREV], data[_D_UDOTPREV] = (
+            self._v_prev, self._u_c, self._u_prev, self._udot_prev)
+        for i, bank in enumerate(self._banks()):
+            base = _D_FILTERS + i * _BANK
+            for j, filt in enumerate((bank.lowpass, bank.highpass)):
+                if filt is not None:
+                    data[base + 5 * j:base + 5 * j + 5] = (filt.b0, filt.b1, filt.a1, filt.x, filt.y)
+        index = np.zeros(_I_SIZE, dtype=np.int64)
+        index[_I_COMPENSATE] = int(p.compensate)
+        index[_I_ADAPT_H], index[_I_ADAPT_K] = int(p.adapt_hysteresis), int(p.adapt_gain)
+        index[_I_DIFFERENCE] = int(p.voltage_derivative == "difference")
+        index[_I_HIGHPASS] = int(p.highpass_cutoff_hz > 0)
+        index[_I_CHANNEL] = w_index(p.measurement_channel)
+        index[_I_REJECTED] = self._rejected
+        index[_I_TRACE_BASE], index[_I_TRACE_LEN], index[_I_TRACE_COUNT] = _D_TRACE, trace, 0
+
+        def store() -> None:
+            self._theta_s = data[_D_THETA_S:_D_THETA_S + 3].copy()
+            self._theta_c = data[_D_THETA_C:_D_THETA_C + 3].copy()
+            self._cov = data[_D_COV:_D_COV + 9].reshape(3, 3).copy()
+            self._gain_s, self._gain_cov = float(data[_D_GAIN_S]), float(data[_D_GAIN_COV])
+            self._a, self._b, self._c = float(data[_D_A]), float(data[_D_B]), float(data[_D_C])
+            self._eta_h = float(data[_D_ETA])
+            self._v_prev, self._u_c = float(data[_D_VPREV]), float(data[_D_UC])
+            self._u_prev, self._udot_prev = float(data[_D_UPREV]), float(data[_D_UDOTPREV])
+            self._rejected = int(index[_I_REJECTED])
+            for i, bank in enumerate(self._banks()):
+                base = _D_FILTERS + i * _BANK
+                for j, filt in enumerate((bank.lowpass, bank.highpass)):
+                    if filt is not None:
+                        filt.x, filt.y = float(data[base + 5 * j + 3]), float(data[base + 5 * j + 4])
+
+        step = hysteresis_recording_step if record_disturbance else hysteresis_step
+        return CompiledForm(step, data, index, store)
+
+    def _banks(self) -> list[_FilterBank]:
+        """The filter banks in the compiled layout's order: z̄, φ̄ (3), W_p w and W_p u of K̂."""
+        return [self._z_filter, *self._phi_filters, self._kz_filter, self._kphi_filter]
+
+
+def recorded_disturbance(form: CompiledForm) -> FloatArray:
+    """The d̂_u trace of a `compiled_form(..., record_disturbance=True)` after its samples ran
+    (RuntimeError when more samples ran than the trace was sized for: values were lost)."""
+    base, size, count = (int(form.index[i]) for i in (_I_TRACE_BASE, _I_TRACE_LEN, _I_TRACE_COUNT))
+    if count > size:
+        raise RuntimeError(f"the compiled hysteresis form ran {count} samples with a d_u trace of {size}: "
+                           f"{count - size} disturbance values were not recorded")
+    return form.data[base:base + count].copy()
+
+
+# -- compiled layout: data (float64) ---------------------------------------------------------------
+_D_FS, _D_DT, _D_LAM, _D_LAMK, _D_SMOOTH, _D_KI, _D_COVLIM, _D_GAINCOV0 = range(8)
+_D_THSCALE = 8  # θ̂(0) scale, 3
+_D_GAINSCALE = 11
+_D_THETA_S = 12  # θ̂ / θ̂(0), 3
+_D_THETA_C = 15  # θ of the compensator, 3
+_D_COV = 18  # P, 3×3 row-major
+_D_GAIN_S, _D_GAIN_COV = 27, 28
+_D_A, _D_B, _D_C, _D_ETA = 29, 30, 31, 32
+_D_VPREV, _D_UC, _D_UPREV, _D_UDOTPREV = 33, 34, 35, 36
+_D_FILTERS = 37  # 6 banks × [low-pass b0 b1 a1 x y, high-pass b0 b1 a1 x y]
+_BANK = 10
+_BANK_Z, _BANK_PHI, _BANK_KZ, _BANK_KPHI = 0, 1, 4, 5
+_D_TRACE = _D_FILTERS + 6 * _BANK  # d̂_u trace of the recording form
+# index (int64)
+(_I_COMPENSATE, _I_ADAPT_H, _I_ADAPT_K, _I_DIFFERENCE, _I_HIGHPASS, _I_CHANNEL, _I_REJECTED,
+ _I_TRACE_BASE, _I_TRACE_LEN, _I_TRACE_COUNT, _I_SIZE) = range(11)
+_NEG_INV_E = -1.0 / math.e
+
+
+@njit(cache=True)
+def lambert_w0(z: float) -> float:
+    """W_0(z) for z in [−1/e, 0] (the principal branch of (2.29)–(2.30)): the branch-point series
+    near −1/e or z − z² elsewhere, then Halley's iteration (as scipy's lambertw) until the step is
+    below a few ulps (as the C export's `lambert_w0_`)."""
+    if z <= _NEG_INV_E:
+        return -1.0
+    if z == 0.0:
+        return 0.0
+    if z < -0.25:
+        p = math.sqrt(2.0 * (math.e * z + 1.0))
+        w = -1.0 + p * (1.0 + p * (-1.0 / 3.0 + p * (11.0 / 72.0)))
+    else:
+        w = z * (1.0 - z)
+    for _ in range(64):
+        if w + 1.0 == 0.0:
+            break  # at the branch point: W = −1
+        ew = math.exp(w)
+        f = w * ew - z
+        wn = w - f / (ew * (w + 1.0) - (w + 2.0) * f / (2.0 * w + 2.0))
+        if abs(wn - w) <= 4.0 * 2.220446049250313e-16 * abs(wn):
+            return wn
+        w = wn
+    return w
+
+
+@njit(cache=True, inline="always")
+def _filter(data: FloatArray, base: int, x: float) -> float:
+    """`_FirstOrder.__call__` on [b0, b1, a1, x, y] at data[base:]."""
+    y = data[base] * x + data[base + 1] * data[base + 3] - data[base + 2] * data[base + 4]
+    data[base + 3] = x
+    data[base + 4] = y
+    return y
+
+
+@njit(cache=True, inline="always")
+def _bank(data: FloatArray, index: IntArray, bank: int, x: float) -> float:
+    """`_FilterBank.__call__`: W_p, then the high-pass when on."""
+    base = _D_FILTERS + bank * _BANK
+    y = _filter(data, base, x)
+    if index[_I_HIGHPASS] != 0:
+        y = _filter(data, base + 5, y)
+    return y
+
+
+@njit(cache=True, inline="always")
+def _apply_theta(data: FloatArray, alpha: float, beta: float, gamma: float) -> bool:
+    """`HysteresisCompensation._apply_theta`: (2.4) when §2.2.1 holds, η̂_h kept in |η̂_h| ≤ b/a."""
+    if not (alpha > 0 and beta > 0 and beta < gamma / alpha <= 2 * beta):
+        return False
+    a, b, c = alpha, (gamma - alpha * beta) / alpha, gamma / alpha
+    bound = b / a
+    data[_D_A], data[_D_B], data[_D_C] = a, b, c
+    data[_D_ETA] = max(-bound, min(bound, data[_D_ETA]))
+    return True
+
+
+@njit(cache=True, inline="always")
+def _observer(data: FloatArray, delta_v: float) -> None:
+    """`HysteresisCompensation._observer`: the exact step (2.29)–(2.30) of (2.13) over Δv."""
+    a, b, c = data[_D_A], data[_D_B], data[_D_C]
+    if delta_v == 0.0:
+        return
+    eta = data[_D_ETA]
+    if delta_v > 0.0:
+        x0 = max(a * eta + b, 1e-300)
+        arg = -(x0 / c) * math.exp(-(x0 + a * delta_v) / c)
+        x = -c * lambert_w0(max(arg, _NEG_INV_E))  # (2.29)
+        data[_D_ETA] = (x - b) / a
+    else:
+        y0 = max(b - a * eta, 1e-300)
+        arg = -(y0 / c) * math.exp(-(y0 - a * delta_v) / c)
+        y = -c * lambert_w0(max(arg, _NEG_INV_E))  # (2.30)
+        data[_D_ETA] = (b - y) / a
+
+
+@njit(cache=True, inline="always")
+def _identify(data: FloatArray, index: IntArray, w: float) -> None:
+    """`HysteresisCompensation._identify`: RLS of θ (2.14)–(2.17), (D.3)–(D.4), (D.1) and of K (2.7)."""
+    w_um = w * _UM
+    u, udot = data[_D_UPREV], data[_D_UDOTPREV]
+    abs_udot = abs(udot)
+    if index[_I_ADAPT_H] != 0:
+        z = _bank(data, index, _BANK_Z, w_um)  # z̄ = s W_p w (2.17)
+        f0 = _bank(data, index, _BANK_PHI, -w_um * abs_udot) * data[_D_THSCALE]  # φ̄ (2.16)
+        f1 = _bank(data, index, _BANK_PHI + 1, udot) * data[_D_THSCALE + 1]
+        f2 = _bank(data, index, _BANK_PHI + 2, abs_udot * u) * data[_D_THSCALE + 2]
+        pc = _D_COV
+        # p_phi = P φ, n² = φᵀ P φ (D.4)
+        q0 = data[pc] * f0 + data[pc + 1] * f1 + data[pc + 2] * f2
+        q1 = data[pc + 3] * f0 + data[pc + 4] * f1 + data[pc + 5] * f2
+        q2 = data[pc + 6] * f0 + data[pc + 7] * f1 + data[pc + 8] * f2
+        n2 = f0 * q0 + f1 * q1 + f2 * q2
+        lam = data[_D_LAM]
+        m2 = 1.0 + n2
+        den = lam * m2 + n2
+        g0, g1, g2 = q0 / den, q1 / den, q2 / den
+        ts = _D_THETA_S
+        err = z - (data[ts] * f0 + data[ts + 1] * f1 + data[ts + 2] * f2)
+        data[ts] = data[ts] + g0 * err
+        data[ts + 1] = data[ts + 1] + g1 * err
+        data[ts + 2] = data[ts + 2] + g2 * err
+        if data[pc] + data[pc + 4] + data[pc + 8] > data[_D_COVLIM]:
+            lam = 1.0  # ||P|| > R_0: stop discounting (D.1)
+        g = (g0, g1, g2)
+        q = (q0, q1, q2)
+        for i in range(3):
+            for j in range(3):
+                data[pc + 3 * i + j] = (data[pc + 3 * i + j] - g[i] * q[j]) / lam
+        for i in range(3):  # 0.5 (P + Pᵀ): the diagonal stays as it is
+            for j in range(i + 1, 3):
+                s = 0.5 * (data[pc + 3 * i + j] + data[pc + 3 * j + i])
+                data[pc + 3 * i + j] = s
+                data[pc + 3 * j + i] = s
+        tc = _D_THETA_C
+        smooth = data[_D_SMOOTH]
+        for i in range(3):
+            data[tc + i] += (data[ts + i] - data[tc + i]) * smooth
+        alpha = data[tc] * data[_D_THSCALE]
+        beta = data[tc + 1] * data[_D_THSCALE + 1] / _UM
+        gamma = data[tc + 2] * data[_D_THSCALE + 2] / _UM
+        if not _apply_theta(data, alpha, beta, gamma):
+            index[_I_REJECTED] += 1
+    if index[_I_ADAPT_K] != 0:
+        zk = _bank(data, index, _BANK_KZ, w_um)
+        phik = _bank(data, index, _BANK_KPHI, u) * data[_D_GAINSCALE]  # φ = applied u (2.7)
+        pk = data[_D_GAIN_COV]
+        m2 = 1.0 + phik * pk * phik  # (D.4)
+        denom = data[_D_LAMK] * m2 + phik * pk * phik
+        gain = pk * phik / denom
+        data[_D_GAIN_S] += gain * (zk - data[_D_GAIN_S] * phik)
+        lam_k = data[_D_LAMK] if pk <= data[_D_GAINCOV0] else 1.0  # bound on P_K (D.1)
+        data[_D_GAIN_COV] = (pk - gain * phik * pk) / lam_k
+        if data[_D_GAIN_S] <= 1e-3:
+            data[_D_GAIN_S] = 1e-3  # keep K̂ > 0 so that (2.9) stays defined
+
+
+@njit(cache=True, inline="always")
+def _hysteresis_update(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """`HysteresisCompensation.step` on the compiled layout: u_a (2.9), (2.11), (2.37)–(2.41)."""
+    y = w[index[_I_CHANNEL]]
+    _identify(data, index, y)
+    gain = data[_D_GAIN_S] * data[_D_GAINSCALE] / _UM  # K̂, m/V
+    r, rdot = w[W_R], w[W_RDOT]
+    e = r - y  # (2.38)
+    udot_c = data[_D_KI] * e  # (2.41)
+    data[_D_UC] += udot_c * data[_D_DT]  # (2.37)
+    u_lin = r / gain + data[_D_UC]  # (2.9), (2.39)
+    udot_lin = rdot / gain + udot_c  # (2.40)
+    if index[_I_COMPENSATE] != 0:
+        v = gain * u_lin  # K u' in (2.11)
+        _observer(data, v - data[_D_VPREV])
+        data[_D_VPREV] = v
+        a, b, c, eta = data[_D_A], data[_D_B], data[_D_C], data[_D_ETA]
+        u_a = (v - eta) / c  # (2.11)
+        vdot = gain * udot_lin
+        x = a * eta + b
+        yy = b - a * eta
+        udot_a = vdot / (c - x) if vdot >= 0 else vdot / (c - yy)  # u̇_h from (2.11), (2.13)
+    else:
+        data[_D_VPREV] = gain * u_lin
+        u_a, udot_a = u_lin, udot_lin
+    if index[_I_DIFFERENCE] != 0:
+        udot_a = (u_a - data[_D_UPREV]) * data[_D_FS]  # includes jumps from parameter updates
+    data[_D_UPREV], data[_D_UDOTPREV] = u_a, udot_a
+    return u_a
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def hysteresis_step(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """The compiled `HysteresisCompensation.step` (layout of `HysteresisCompensation.compiled_form`)."""
+    return _hysteresis_update(data, index, w)
+
+
+@njit(LAW_SIGNATURE, cache=True)
+def hysteresis_recording_step(data: FloatArray, index: IntArray, w: FloatArray) -> float:
+    """`hysteresis_step`, and d̂_u = η̂/K̂ − u_h (2.34) of the sample (NaN with compensation off)
+    into the trace at data[index[_I_TRACE_BASE]:] (as `DisturbanceRecordingPort.step_recording`)."""
+    u = _hysteresis_update(data, index, w)
+    k = index[_I_TRACE_COUNT]
+    if k < index[_I_TRACE_LEN]:
+        if index[_I_COMPENSATE] != 0:
+            gain = data[_D_GAIN_S] * data[_D_GAINSCALE] / _UM
+            data[index[_I_TRACE_BASE] + k] = (data[_D_C] * u + data[_D_ETA]) / gain - u  # η̂/K̂ − u (2.34)
+        else:
+            data[index[_I_TRACE_BASE] + k] = math.nan
+    index[_I_TRACE_COUNT] = k + 1
+    return u
