@@ -5,13 +5,11 @@ and the same state after N samples from a non-zero state, for every setting of t
 The inputs are recorded from a closed loop of the Python law with a Coleman–Hodgdon actuator
 (Table 2.1, §2.4.1) and replayed to both forms, so both see the same w_k.
 
-Tolerances: the compiled step is the Python step's arithmetic in the same order except (i) the 3×3
-RLS products P φ, φᵀ P φ, θᵀ φ, which numpy hands to BLAS (other summation order, fused
-multiply-adds) and (ii) W(z) of (2.29)–(2.30), scipy's `lambertw` in Python, `lambert_w0` compiled
-(both to within a few ulps away from the branch point). These differences of ~1e-16 per sample are
-carried by the recursions (RLS forgetting 2/s, the observer, the estimate smoothing): observed
-≤ 1e-13 relative after 20 000 samples; the bounds below (1e-11 relative, 1e-12 of the largest |u|)
-leave room for other BLAS builds and stay orders below any estimate's noise (~1e-3 relative).
+Tolerances: the compiled step does the Python step's IEEE operations in the same order (the RLS on
+scalars in both, W(z) of (2.29)–(2.30) by the same `lambert_w0`), so here the two agree bit for bit.
+The bounds (1e-12 relative, 1e-12 of the largest |u|) leave room for a build that contracts
+multiply-adds or links another libm `exp`, whose ulp-level differences the recursions (RLS, observer,
+the "difference" u̇ that divides by T) carry; they stay orders below any estimate's noise.
 """
 from __future__ import annotations
 
@@ -42,7 +40,7 @@ from nanopos_plant.models.samples import ReferenceSample, StageSample
 FS = 50e3
 TRUE = table_2_1_params("5um_5hz")
 START = table_2_1_params("2.5um_5hz")  # another row: the estimators move (§2.4.1)
-RTOL = 1e-11  # see the module docstring
+RTOL = 1e-12  # see the module docstring
 UTOL = 1e-12  # of max |u|, see the module docstring
 
 Inputs = tuple[list[ReferenceSample], list[StageSample]]
@@ -130,8 +128,13 @@ def test_lambert_w0_matches_scipy_on_the_observer_range() -> None:
     z = -np.concatenate([np.logspace(-300, -1, 3000), np.linspace(0.1, 0.36, 3000)])
     ref = lambertw(z).real
     mine = np.array([lambert_w0(float(v)) for v in z])
-    # both iterate W e^W = z to the working precision: a few ulps apart away from the branch point
-    np.testing.assert_array_less(np.abs(mine - ref), 8 * np.spacing(np.abs(ref)) + 1e-320)
+    # both iterate W e^W = z to the working precision: a few ulps apart on the observer's range
+    # (W'(z) grows without bound at −1/e, where a residual of an ulp moves W by ~sqrt(ulp): 0.36 is
+    # as close as the test goes; there both still agree to 1e-9)
+    far = z > -0.3
+    np.testing.assert_array_less(np.abs(mine - ref)[far], 8 * np.spacing(np.abs(ref[far])) + 1e-320)
+    np.testing.assert_allclose(mine, ref, rtol=1e-9, atol=0)
+    assert lambert_w0.py_func(-0.2) == lambert_w0(-0.2)  # the Python step's twin: the same numbers
     assert lambert_w0(-1.0 / math.e) == -1.0  # the observer's clamp (scipy gives NaN there)
     assert lambert_w0(0.0) == 0.0
 

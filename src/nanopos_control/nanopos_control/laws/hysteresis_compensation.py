@@ -8,7 +8,10 @@ compensation on, the applied voltage is (2.11)
 
 where the open-loop observer η̂_h follows (2.13). (2.13) is rate-independent, so it is advanced
 over each sample by the increment Δv with its exact solution (2.29)–(2.30) (Lambert W, principal
-branch: the condition γ/α ≤ 2β of §2.2.1 keeps the argument in [−1/e, 0)).
+branch: the condition γ/α ≤ 2β of §2.2.1 keeps the argument in [−1/e, 0)). W is `lambert_w0` of
+this module (Halley's iteration, as scipy's `lambertw`; within a few ulps of it, tested), not scipy's:
+scipy's gives NaN at z = −1/e, where the clamp of the argument lands, and the compiled form
+(`compiled_form`) must compute the same W as `step` to stay equal to it.
 
 Online identification (§2.5, appendix D.1): θ = [α, β, γ] of (2.1) by recursive least squares
 from z = η̇ = ẇ and φ = [−η|u̇|, u̇, |u̇|u] (2.14)–(2.17), with z̄ = s W_p w and φ̄ = W_p φ, W_p a
@@ -33,7 +36,6 @@ import control
 import numpy as np
 from numba import njit
 from scipy.signal import bilinear
-from scipy.special import lambertw
 
 from nanopos_plant.compiled import LAW_SIGNATURE, W_R, W_RDOT, CompiledForm, FloatArray, IntArray, w_index
 from nanopos_plant.models.hysteresis import ColemanHodgdonParams
@@ -241,12 +243,12 @@ class HysteresisCompensation:
         if delta_v > 0.0:
             x0 = max(a * self._eta_h + b, 1e-300)  # x = a η̂_h + b > 0
             arg = -(x0 / c) * math.exp(-(x0 + a * delta_v) / c)
-            x = -c * float(lambertw(max(arg, -1.0 / math.e)).real)  # (2.29)
+            x = -c * _lambert_w0_python(max(arg, _NEG_INV_E))  # (2.29)
             self._eta_h = (x - b) / a
         else:
             y0 = max(b - a * self._eta_h, 1e-300)  # y = b − a η̂_h > 0
             arg = -(y0 / c) * math.exp(-(y0 - a * delta_v) / c)
-            y = -c * float(lambertw(max(arg, -1.0 / math.e)).real)  # (2.30)
+            y = -c * _lambert_w0_python(max(arg, _NEG_INV_E))  # (2.30)
             self._eta_h = (b - y) / a
 
     def _identify(self, w: float) -> None:
@@ -282,15 +284,27 @@ class HysteresisCompensation:
     def _rls(
         self, theta: np.ndarray, cov: np.ndarray, phi: np.ndarray, z: float, lam: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        p_phi = cov @ phi
-        n2 = float(phi @ p_phi)  # n_s² = φᵀPφ (D.4)
+        # written out on scalars in a fixed order (not numpy's BLAS products): the result does not
+        # depend on the BLAS build, and the compiled `_identify` does the same operations
+        c = cov.reshape(9).tolist()
+        f0, f1, f2 = (float(x) for x in phi)
+        t0, t1, t2 = (float(x) for x in theta)
+        q = (c[0] * f0 + c[1] * f1 + c[2] * f2,  # P φ
+             c[3] * f0 + c[4] * f1 + c[5] * f2,
+             c[6] * f0 + c[7] * f1 + c[8] * f2)
+        n2 = f0 * q[0] + f1 * q[1] + f2 * q[2]  # n_s² = φᵀPφ (D.4)
         m2 = 1.0 + n2
-        gain = p_phi / (lam * m2 + n2)  # weighted RLS, weight 1/m²
-        theta = theta + gain * (z - float(theta @ phi))
-        if float(np.trace(cov)) > self._params.covariance_limit:
+        den = lam * m2 + n2  # weighted RLS, weight 1/m²
+        g = (q[0] / den, q[1] / den, q[2] / den)
+        err = z - (t0 * f0 + t1 * f1 + t2 * f2)
+        theta = np.array([t0 + g[0] * err, t1 + g[1] * err, t2 + g[2] * err])
+        if c[0] + c[4] + c[8] > self._params.covariance_limit:
             lam = 1.0  # ||P|| > R_0: stop discounting (D.1)
-        cov = (cov - np.outer(gain, p_phi)) / lam
-        return theta, 0.5 * (cov + cov.T)
+        new = [(c[3 * i + j] - g[i] * q[j]) / lam for i in range(3) for j in range(3)]
+        for i in range(3):  # 0.5 (P + Pᵀ): the diagonal stays as it is
+            for j in range(i + 1, 3):
+                new[3 * i + j] = new[3 * j + i] = 0.5 * (new[3 * i + j] + new[3 * j + i])
+        return theta, np.array(new).reshape(3, 3)
 
     # -- the law ---------------------------------------------------------------------------
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
@@ -377,9 +391,9 @@ class HysteresisCompensation:
         `compensate` is off), as `DisturbanceRecordingPort` records it; read with
         `recorded_disturbance(form)`.
 
-        The compiled observer computes W(z) with its own Halley iteration (`lambert_w0`), not
-        scipy's `lambertw`: the two agree to a few ulps, so the compiled state follows the Python
-        one to rounding, not bit for bit."""
+        The step does the Python step's floating-point operations in the same order (W by
+        `lambert_w0`, the RLS on scalars), so it gives the same numbers (bit for bit with numba's
+        default, non-contracting float semantics and the same libm `exp`)."""
         p = self._params
         trace = max(int(samples), 0) if record_disturbance else 0
         data = np.zeros(_D_TRACE + trace)
@@ -467,7 +481,8 @@ _NEG_INV_E = -1.0 / math.e
 def lambert_w0(z: float) -> float:
     """W_0(z) for z in [−1/e, 0] (the principal branch of (2.29)–(2.30)): the branch-point series
     near −1/e or z − z² elsewhere, then Halley's iteration (as scipy's lambertw) until the step is
-    below a few ulps (as the C export's `lambert_w0_`)."""
+    below a few ulps (as the C export's `lambert_w0_`). The compiled step calls it; the Python
+    step its `py_func`, the same code run by CPython."""
     if z <= _NEG_INV_E:
         return -1.0
     if z == 0.0:
@@ -487,6 +502,9 @@ def lambert_w0(z: float) -> float:
             return wn
         w = wn
     return w
+
+
+_lambert_w0_python = lambert_w0.py_func  # the same iteration in CPython, for `_observer`
 
 
 @njit(cache=True, inline="always")
