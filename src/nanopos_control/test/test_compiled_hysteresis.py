@@ -236,15 +236,18 @@ def test_disturbance_port_compiled_records_the_same_values() -> None:
 
 
 def test_disturbance_trace_overrun_is_reported() -> None:
+    """A frame longer than the trace was sized for: the law keeps its state, the port says that
+    values were lost instead of appending a short trace."""
     law = HysteresisCompensation(HysteresisCompensationParams.from_hysteresis(START), FS)
-    form = law.compiled_form(3, record_disturbance=True)
+    port = DisturbanceRecordingPort(law)
+    form = port.compiled_form(3)
+    assert form is not None
     inputs, _ = drive(copy.deepcopy(law), 5)
-    w = np.array([law_inputs(r, m) for r, m in zip(*inputs, strict=True)])
-    from nanopos_plant.compiled import _run_law
-
-    _run_law(form.step, form.data, form.index, w, np.empty(5))
     with pytest.raises(RuntimeError, match="5 samples with a d_u trace of 3"):
-        recorded_disturbance(form)
+        replay(form, inputs)
+    assert law._u_prev != 0.0  # the law's state was stored before the trace was read
+    assert port.disturbance == []
+    assert len(recorded_disturbance(port.compiled_form(5))) == 0  # a fresh trace per frame
 
 
 def test_law_port_compiled_form_follows_bind() -> None:
