@@ -140,12 +140,22 @@ def test_lambert_w0_matches_scipy_on_the_observer_range() -> None:
 
 
 def test_default_law_compiled_equals_python() -> None:
-    """compensate on, both RLS on, u̇ by difference: the covariance bound (D.1) acts."""
-    traces: list[float] = []
-    p = HysteresisCompensationParams.from_hysteresis(START)
-    py, _ = compare(p, probe=lambda law: traces.append(float(np.trace(law._cov))))
-    assert max(traces) > p.covariance_limit  # the λ = 1 branch of (D.1) ran
+    """compensate on, both RLS on, u̇ by difference (the node's defaults)."""
+    py, _ = compare(HysteresisCompensationParams.from_hysteresis(START))
     assert py.estimates()["alpha"] != pytest.approx(START.alpha, rel=1e-3)  # the RLS moved θ̂
+
+
+def test_covariance_bounds_compiled_equal_python() -> None:
+    """Fast forgetting: trace P crosses R_0 and P_K crosses P_K(0) both ways within the compared
+    samples, so both sides of the bounds (D.1) run compiled."""
+    p = HysteresisCompensationParams.from_hysteresis(START, forgetting_rate=50.0, gain_forgetting_rate=50.0)
+    seen: list[tuple[float, float]] = []
+    compare(p, n=5000, probe=lambda law: seen.append((float(np.trace(law._cov)), law._gain_cov)))
+    window = np.array(seen[2000:7000])  # the compared samples (after the warm-up)
+    above_r0 = window[:, 0] > p.covariance_limit
+    above_pk0 = window[:, 1] > p.gain_initial_covariance
+    assert above_r0.any() and not above_r0.all()
+    assert above_pk0.any() and not above_pk0.all()
 
 
 @pytest.mark.parametrize("settings", [
@@ -169,13 +179,14 @@ def test_compensation_off_and_fixed_estimates_compiled_equal_python() -> None:
 def test_rejected_updates_and_gain_floor_compiled_equal_python() -> None:
     """w of the wrong sign after a normal start: θ̂ breaks §2.2.1 (updates rejected, the last valid
     set kept) and K̂ runs into its floor, both within the compared samples."""
-    floors: list[float] = []
+    seen: list[tuple[float, int]] = []
     p = HysteresisCompensationParams.from_hysteresis(START, gain_initial_covariance=0.1, covariance_limit=1e-2,
                                                      initial_covariance=1e-3)
-    py, co = compare(p, n=1100, sign=-1.0, probe=lambda law: floors.append(law._gain_s))
-    assert py.estimates()["rejected_updates"] > 0
+    py, co = compare(p, n=1100, sign=-1.0, probe=lambda law: seen.append((law._gain_s, law._rejected)))
+    window = seen[2000:3100]  # the compared samples (after the warm-up)
+    assert window[-1][1] > window[0][1]  # updates were rejected in them
     assert co.estimates()["rejected_updates"] == py.estimates()["rejected_updates"]
-    assert min(floors) == 1e-3  # the K̂ > 0 floor ran
+    assert min(g for g, _ in window) == 1e-3  # the K̂ > 0 floor ran
 
 
 def test_other_measurement_channel_compiled_equals_python() -> None:
