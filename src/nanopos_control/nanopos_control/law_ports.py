@@ -26,8 +26,6 @@ class LawPort:
         self.law = law
         self.step = law.step
         self.reset = law.reset
-        # the compiled-form contract (nanopos_plant.compiled): the port steps its law, so it offers the law's form
-        self.compiled_form: Any = getattr(law, "compiled_form", None)
         self.sample_rate_hz = float(law.sample_rate_hz)
         self.measurement_channels = tuple(getattr(law, "measurement_channels", ("displacement",)))
 
@@ -48,7 +46,6 @@ class DisturbanceRecordingPort(LawPort):
     def bind(self, law: Any) -> None:
         super().bind(law)
         self.step = self.step_recording
-        self.compiled_form = None  # the per-sample record of d̂_u is Python-only: no compiled form
 
     def step_recording(self, reference: Any, measurement: Any) -> float:
         law = self.law

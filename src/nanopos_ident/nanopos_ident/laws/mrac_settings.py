@@ -133,9 +133,11 @@ class TrackingPort(LawPort):
             return float(u)
 
         self.step = step
-        # the compiled-form contract (nanopos_plant.compiled): an instance attribute, as LawPort's own
-        # (which offers the bare law's form: without the tally the compiled frames would count nothing)
-        self.compiled_form = self.tracking_compiled_form
+
+    def compiled_form(self, samples: int) -> Any:
+        """The compiled-form contract (nanopos_plant.compiled): the law's form with the tally counted
+        in the step (LawPort's own would offer the bare law's form: compiled frames would count nothing)."""
+        return self.tracking_compiled_form(samples)
 
     def tracking_compiled_form(self, samples: int) -> Any:
         """The law's compiled form with this port's tally counted in the same step
