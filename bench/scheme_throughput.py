@@ -193,13 +193,10 @@ class Kernels:
 
     def __init__(self, names: list[str]) -> None:
         from nanopos_bringup.composition import ComposedLoop
-        from nanopos_control.nodes.controller import LawPort
 
         self.composed = ComposedLoop(names)
         loop = self.composed.loop
-        loop.stage = self.composed.stage.guard.loop_stage()
-        loop.feedforward = [p.law if type(p) is LawPort else p for p in loop.feedforward]
-        loop.feedback = [p.law if type(p) is LawPort else p for p in loop.feedback]
+        loop.stage = self.composed.stage.guard.loop_stage()  # as ComposedLoop._bind_frame: the ports as they are
         self.loop = loop
         idents = [n for n in self.composed.nodes if type(n).__name__ == "IdentifierNode"]
         self.identifier = idents[0].identifier if idents else None  # type: ignore[attr-defined]
