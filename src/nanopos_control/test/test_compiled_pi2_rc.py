@@ -248,3 +248,29 @@ def test_repetitive_loop_compiled_delegates_and_keeps_live_parameter_changes(inn
     u_py, u_co = run_both(py, co, refs, meas)
     assert_close(u_co, u_py, float(np.max(np.abs(u_py))))
     assert_same_rc_state(co.rc, py.rc)
+
+
+def test_rc_form_is_kept_between_compiled_runs_and_rebuilt_after_a_python_step() -> None:
+    """Consecutive compiled runs reuse the arrays (nothing ran on the Python side in between); a
+    Python step, a reset or a parameter change makes the next form fresh. Numbers as the Python path."""
+    py = RepetitiveControl(rc_params("lagrange", 3), FS, INNER["pi"]())
+    co = RepetitiveControl(rc_params("lagrange", 3), FS, INNER["pi"]())
+    start, forms = 0, []
+    for run in range(5):
+        refs, meas = samples(300, 40 + run, start=start)
+        start += 300
+        if run == 2:  # a Python-path frame on both (e.g. the guard engaged)
+            for r, y in zip(refs, meas, strict=True):
+                assert co.step(r, y) == pytest.approx(py.step(r, y), rel=REL, abs=1e-9)
+            continue
+        if run == 4:  # a parameter change between compiled frames
+            py.set_period(1.1e-3)
+            co.set_period(1.1e-3)
+        forms.append(co.compiled_form(len(refs)))
+        u_py = np.array([py.step(r, y) for r, y in zip(refs, meas, strict=True)])
+        u_co = run_law(forms[-1], w_of(refs, meas))
+        assert_close(u_co, u_py, float(np.max(np.abs(u_py))))
+        assert_same_rc_state(co, py)
+    assert forms[1] is forms[0]  # kept: no Python-side change between runs 0 and 1
+    assert forms[2] is not forms[1]  # rebuilt after the Python steps of run 2
+    assert forms[3] is not forms[2]  # rebuilt after set_period

@@ -237,6 +237,7 @@ class RepetitiveControl:
             raise ValueError(f"q_cutoff_hz {params.q_cutoff_hz} Hz must be below the Nyquist frequency {nyquist} Hz")
 
     def _build_filters(self) -> None:
+        self._python_side_changed()
         dsys = control.c2d(q_r_state_space(self._params), 1.0 / self.sample_rate_hz, method="tustin")
         self._a = np.asarray(dsys.A, dtype=float)
         self._b = np.asarray(dsys.B, dtype=float)[:, 0]
@@ -246,6 +247,7 @@ class RepetitiveControl:
 
     def _build_prefilter(self) -> None:
         """Copy of the inner law's reference prefilter, discretised like the inner law (Tustin)."""
+        self._python_side_changed()
         get = getattr(self.inner, "reference_prefilter", None)
         pre = get() if callable(get) else None
         if pre is None:
@@ -263,6 +265,7 @@ class RepetitiveControl:
     def set_params(self, new: RepetitiveParams) -> None:
         """Apply new parameters at a frame boundary. The buffer size (max_period_s) and the delay
         filter are structural; changing them raises ValueError. The buffered history is kept."""
+        self._python_side_changed()
         new = new.validated()
         old = self._params
         for name in ("max_period_s", "delay_filter", "delay_filter_order"):
@@ -332,6 +335,13 @@ class RepetitiveControl:
         inner = compiled_form(self.inner, samples)
         if inner is None or inner.step is not lti_step:
             return None
+        kept = getattr(self, "_compiled", None)
+        if kept is not None and self._compiled_current and kept[1] is inner:
+            # nothing ran on the Python side since the last store(): the arrays hold the state already
+            # (building them anew copies the whole delay line and costs ~0.2 ms a frame)
+            form, _, kept_inner = kept
+            form.data[kept_inner] = inner.data  # the inner law's state as it is now
+            return form
         n = int(self._a.shape[0])
         qr = np.concatenate([self._a.ravel(), self._b, self._c.ravel(), self._d, self._x, np.zeros(n)])
         if self._pre is not None:
@@ -368,11 +378,20 @@ class RepetitiveControl:
             self._line.store_compiled(data[line_slice], index[line_islice])
             inner.data[:] = data[inner_slice]
             inner.finish()
+            self._compiled_current = True  # the Python objects and the arrays agree
 
-        return CompiledForm(repetitive_step, data, index, store)
+        form = CompiledForm(repetitive_step, data, index, store)
+        self._compiled = (form, inner, inner_slice)
+        self._compiled_current = False
+        return form
+
+    def _python_side_changed(self) -> None:
+        """A step, reset or parameter change on the Python side: the next compiled_form builds anew."""
+        self._compiled_current = False
 
     # -- per sample ----------------------------------------------------------------------------
     def reset(self) -> None:
+        self._python_side_changed()
         self._line.reset()
         self._x[:] = 0.0
         if self._pre is not None:
@@ -383,6 +402,7 @@ class RepetitiveControl:
 
     def error(self, reference: float, displacement: float) -> float:
         """ē_k = (prefilter r)_k − y_m,k, the inner law's error; advances the prefilter copy."""
+        self._python_side_changed()
         if self._pre is None:
             return reference - displacement
         a, b, c, d = self._pre
@@ -392,6 +412,7 @@ class RepetitiveControl:
 
     def plug_in(self, error: float) -> float:
         """p_k = (Γ ē)_k for this sample's error ē_k (Fig. 4.5a); advances the RC state."""
+        self._python_side_changed()
         z = self._line.read()  # e^{-τ̃_p s} v
         y = self._c @ self._x + self._d * z  # [q_k, p_k]
         self._x = self._a @ self._x + self._b * z
