@@ -204,6 +204,9 @@ class RepetitiveControl:
     the dense LTI step (PI, DI and every LinearControlLaw); None around any other law (e.g. PI²).
     """
 
+    _compiled: tuple[CompiledForm, CompiledForm, slice] | None = None  # (form, inner form, inner block)
+    _compiled_current = False  # the form's arrays hold the state (no Python-side change since store())
+
     def __init__(self, params: RepetitiveParams, sample_rate_hz: float, inner: ErrorDrivenLaw) -> None:
         if not sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
@@ -335,7 +338,7 @@ class RepetitiveControl:
         inner = compiled_form(self.inner, samples)
         if inner is None or inner.step is not lti_step:
             return None
-        kept = getattr(self, "_compiled", None)
+        kept = self._compiled
         if kept is not None and self._compiled_current and kept[1] is inner:
             # nothing ran on the Python side since the last store(): the arrays hold the state already
             # (building them anew copies the whole delay line and costs ~0.2 ms a frame)
@@ -382,7 +385,7 @@ class RepetitiveControl:
 
         form = CompiledForm(repetitive_step, data, index, store)
         self._compiled = (form, inner, inner_slice)
-        self._compiled_current = False
+        self._python_side_changed()
         return form
 
     def _python_side_changed(self) -> None:
