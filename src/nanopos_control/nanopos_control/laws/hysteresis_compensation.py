@@ -62,6 +62,7 @@ class HysteresisCompensationParams:
     measurement_channel: str = "displacement"  # w as measured (StageSample field)
     voltage_derivative: str = "difference"  # u̇ in φ: "analytic" from ṙ (§2.5) or "difference" of u_a
     parameter_smoothing_s: float = 0.1  # τ of the first-order lag from θ̂ to the compensator, s
+    error_dead_zone: float = 0.0  # g_0, m/s: no θ̂, P update while |z̄ − θ̂ᵀφ̄|/m ≤ g_0 (§6.6.2); 0 = off
 
     def validated(self) -> HysteresisCompensationParams:
         """Check every field; raise ValueError naming the field, its value and the equation."""
@@ -89,6 +90,8 @@ class HysteresisCompensationParams:
             )
         if self.parameter_smoothing_s < 0:
             raise ValueError(f"parameter_smoothing_s must be >= 0 s, got {self.parameter_smoothing_s}")
+        if self.error_dead_zone < 0:
+            raise ValueError(f"error_dead_zone must be >= 0 m/s (g_0, §6.6.2), got {self.error_dead_zone}")
         if self.integral_gain < 0:
             raise ValueError(f"integral_gain must be >= 0 (2.37), got {self.integral_gain}")
         if self.voltage_derivative not in ("analytic", "difference"):
@@ -283,6 +286,10 @@ class HysteresisCompensation:
         p_phi = cov @ phi
         n2 = float(phi @ p_phi)  # n_s² = φᵀPφ (D.4)
         m2 = 1.0 + n2
+        g0 = self._params.error_dead_zone
+        if g0 > 0.0 and abs(z - float(theta @ phi)) <= g0 * _UM * math.sqrt(m2):
+            # dead zone (§6.6.2): an error the model mismatch can explain carries no information on θ
+            return theta, cov
         gain = p_phi / (lam * m2 + n2)  # weighted RLS, weight 1/m²
         theta = theta + gain * (z - float(theta @ phi))
         if float(np.trace(cov)) > self._params.covariance_limit:
