@@ -5,6 +5,7 @@ import pathlib
 
 import pytest
 
+from nanopos_control.laws.hysteresis_compensation import HysteresisCompensationParams
 from nanopos_control.reproductions import chapter2
 from nanopos_plant.reproduction import problems, status
 
@@ -91,3 +92,90 @@ def test_preisach_sine_differenced_udot_makes_the_adaptive_compensation_erratic_
     assert max(ana[stationary]) <= fixed_err + 0.002 * um
     # and steady: period-to-period spread under 5 % (difference: ~90 %)
     assert max(ana[stationary]) - min(ana[stationary]) < 0.05 * max(ana[stationary])
+
+
+# -- issue 24 item 2: why the adaptive compensation does not beat the frozen start set on the Preisach rows ------
+
+def _row(label: str) -> chapter2.Row:
+    return next(r for r in chapter2.ROWS if r.label == label)
+
+
+@pytest.mark.slow
+def test_preisach_least_squares_target_is_biased_in_beta_on_the_7_5_um_row_issue_24_2() -> None:
+    """The criterion of §2.5 itself, apart from forgetting, excitation in time and start-up: on data compensated at
+    the start set (the set the plane was fitted to), the batch least-squares θ over one stationary period — where
+    the RLS goes once θ̂(0) is forgotten — lies off that set, and frozen there the 7.5 µm row's error is far above
+    the start set's. This is the full-size excess of that row (adaptive 0.454 µm against 0.361 µm)."""
+    row = _row("7.5 µm @ 5.0 Hz")
+    fit = chapter2.preisach_equation_error_fit(row, periods=5)
+    start = chapter2.table_2_1_params(chapter2.START_SET)
+    # the staircase's steps ring the 535 Hz mode: most of z̄ = s W_p w is equation error even at the set the plane
+    # was fitted to (measured 0.79; 0.90 on the 2.5 Hz row)
+    assert fit.error_share > 0.5
+    # −w|u̇| and |u̇|u nearly collinear once w ≈ K u: Σφ̄φ̄ᵀ ill-conditioned, weak direction α and γ together with
+    # β nearly still (measured 1.2e3 and (0.79, −0.06, 0.61); 3e3–3e4 on the other rows)
+    assert fit.condition > 300.0
+    w_alpha, w_beta, w_gamma = fit.weak_direction
+    assert w_alpha > 0.5 and w_gamma > 0.5 and abs(w_beta) < 0.1
+    # the target: β̂ +3.0 % (measured), and frozen there 0.66 µm against 0.36 µm (+83 %); the frozen runs' spread
+    # over noise seeds 2–4 is 0.2 % on this row, so +30 % is far outside noise
+    assert fit.least_squares.beta > 1.015 * start.beta
+    assert fit.max_error_least_squares > 1.3 * fit.max_error_start
+
+
+@pytest.mark.slow
+def test_preisach_weak_direction_costs_little_on_the_2_5_um_row_issue_24_2() -> None:
+    """Along the weak α–γ direction the least-squares target is far away (α −59 %, γ −45 %, measured) but the
+    compensation hardly changes: frozen there the error is within noise of the start set's. The quick-size
+    excess of this row (+10 %) is therefore the estimates' excursion on the way (α̂ +43 % after the start from
+    the virgin curve, still +17 % in period 5), not the target; at full size the row matches the frozen set."""
+    fit = chapter2.preisach_equation_error_fit(_row("2.5 µm @ 5.0 Hz"), periods=5)
+    start = chapter2.table_2_1_params(chapter2.START_SET)
+    assert fit.least_squares.alpha < 0.7 * start.alpha and fit.least_squares.gamma < 0.7 * start.gamma
+    # measured −1.2 %; 5 %: over twice the frozen runs' spread across noise seeds 2–4 (1.9 % on this row)
+    assert abs(fit.max_error_least_squares / fit.max_error_start - 1.0) < 0.05
+
+
+@pytest.mark.slow
+def test_preisach_error_dead_zone_makes_the_compensation_worse_issue_24_2() -> None:
+    """A dead zone (§6.6.2) is not the cure here: the equation error at the right set is mostly the staircase's
+    impulses (test above), so the samples outside the dead zone are exactly the biased ones and θ̂ follows them
+    (5 µm @ 5 Hz, quick: 0.199 µm with g_0 = 100 µm/s against 0.168 µm without and 0.175 µm frozen, measured)."""
+    row = _row("5.0 µm @ 5.0 Hz")
+    stage = chapter2.Preisach(chapter2.preisach_params(row.amplitude))
+    plain = chapter2.run_feedforward(stage, row, True, 5, estimator=chapter2.PREISACH_ESTIMATOR)
+    dz = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True, 5,
+                                  estimator={**chapter2.PREISACH_ESTIMATOR, "error_dead_zone": 1e-4})
+    # 10 %: five times the adaptive runs' spread over noise seeds 2–4 (1 %, 2.5 µm row)
+    assert dz.max_error > 1.1 * plain.max_error
+
+
+def test_error_dead_zone_rejects_a_negative_value() -> None:
+    start = chapter2.table_2_1_params(chapter2.START_SET).with_linear_gain(0.155e-6)
+    with pytest.raises(ValueError, match="error_dead_zone must be >= 0"):
+        HysteresisCompensationParams.from_hysteresis(start, error_dead_zone=-1.0)
+
+
+# quick size, start at the 5 µm set (measured adaptive / frozen): 1.10, 1.08, 0.96, 1.00. The first two are the
+# open part of issue 24 item 2 (the excursion along the weak α–γ direction after the start-up); strict: when they
+# come within, the mark must go.
+_ADAPTIVE_VS_FIXED = [
+    pytest.param("2.5 µm @ 5.0 Hz", marks=pytest.mark.xfail(strict=True, reason="issue 24 item 2: +10 %, open")),
+    pytest.param("5.0 µm @ 2.5 Hz", marks=pytest.mark.xfail(strict=True, reason="issue 24 item 2: +8 %, open")),
+    "5.0 µm @ 5.0 Hz",
+    "7.5 µm @ 5.0 Hz",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("label", _ADAPTIVE_VS_FIXED)
+def test_preisach_adaptive_at_least_as_good_as_the_frozen_set_quick_issue_24_2(label: str) -> None:
+    row = _row(label)
+    periods = chapter2._periods(row, True)
+    adaptive = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True,
+                                        periods, estimator=chapter2.PREISACH_ESTIMATOR)
+    fixed = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True,
+                                     periods, adapt=False)
+    # 2 %: the run-to-run noise, the spread over noise seeds 2–4 of the frozen runs (1.9 % on the 2.5 µm row,
+    # 0.2 % on the 7.5 µm row) and of the adaptive ones (1.0 %, 2.5 µm row)
+    assert adaptive.max_error <= 1.02 * fixed.max_error

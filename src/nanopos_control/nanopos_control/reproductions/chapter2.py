@@ -187,6 +187,66 @@ def preisach_sine_errors(
     return errors, law.estimates()
 
 
+class _RecordingCompensation(HysteresisCompensation):
+    """The law with its estimator frozen at θ̂(0) that records the filtered regression z̄, φ̄ (2.14)–(2.17) it
+    would fit: a diagnostic of what the equation-error criterion asks of θ on a given stage."""
+
+    def __init__(self, params: HysteresisCompensationParams, sample_rate_hz: float) -> None:
+        self.regression: list[tuple[float, float, float, float]] = []
+        super().__init__(params, sample_rate_hz)
+
+    def _rls(
+        self, theta: np.ndarray, cov: np.ndarray, phi: np.ndarray, z: float, lam: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self.regression.append((z, *(float(x) for x in phi)))
+        return theta, cov  # no update: the compensation stays at the start set
+
+
+@dataclass(frozen=True)
+class EquationErrorFit:
+    """What the RLS criterion of §2.5 asks of θ on a row, from a run compensated at the start set."""
+
+    error_share: float  # rms(z̄ − θ₀ᵀφ̄) / rms(z̄) over the last period, at the start set
+    condition: float  # condition number of Σ φ̄φ̄ᵀ over the last period (θ scaled by θ₀)
+    weak_direction: tuple[float, float, float]  # its eigenvector of the smallest eigenvalue, scaled θ
+    least_squares: ColemanHodgdonParams  # argmin Σ (z̄ − θᵀφ̄)² over the last period (the RLS's target)
+    max_error_start: float  # m, last period, compensation frozen at the start set
+    max_error_least_squares: float  # m, last period, compensation frozen at `least_squares`
+
+
+def preisach_equation_error_fit(
+    row: Row, periods: int, seed: int = 2, estimator: dict[str, object] | None = None
+) -> EquationErrorFit:
+    """Run the compensation frozen at the start set on the row's Preisach stage, record the regression of §2.5
+    (`estimator`, default PREISACH_ESTIMATOR: analytic u̇, the law's W_p), fit θ to it by batch least squares
+    over the last period (where the RLS with forgetting goes once it has forgotten θ̂(0)) and freeze the
+    compensation there: the criterion's bias under the model mismatch, apart from excitation, forgetting and
+    start-up transients (issue 24 item 2)."""
+    stage = SimulatedStage(PRESET, seed=seed, input_nonlinearities=[Preisach(preisach_params(row.amplitude))])
+    fs = stage.sample_rate_hz
+    init = table_2_1_params(START_SET).with_linear_gain(stage_gain())
+    params = HysteresisCompensationParams.from_hysteresis(
+        init, compensate=True, adapt_hysteresis=True, adapt_gain=False,
+        **(PREISACH_ESTIMATOR if estimator is None else estimator),
+    )
+    law = _RecordingCompensation(params, fs)
+    loop = ClosedLoop(stage, trajectory(row, fs), feedforward=[law], frame_size=1000)
+    n = period_samples(row, fs)
+    record = loop.run(periods * n)
+    data = np.array(law.regression[-n:])
+    z, phi = data[:, 0], data[:, 1:]  # µm/s; φ̄ scaled by θ₀, so θ₀ = [1, 1, 1]
+    share = float(np.sqrt(np.mean((z - phi.sum(axis=1)) ** 2) / np.mean(z**2)))
+    eig, vec = np.linalg.eigh(phi.T @ phi)
+    theta_s = np.linalg.lstsq(phi, z, rcond=None)[0]
+    fit = ColemanHodgdonParams(init.alpha * theta_s[0], init.beta * theta_s[1], init.gamma * theta_s[2],
+                               linear_gain=init.gain)
+    frozen = run_feedforward(Preisach(preisach_params(row.amplitude)), row, compensate=True, periods=periods,
+                             start=fit, adapt=False, seed=seed)
+    weak = vec[:, 0] * np.sign(vec[np.argmax(np.abs(vec[:, 0])), 0])
+    return EquationErrorFit(share, float(eig[-1] / eig[0]), (float(weak[0]), float(weak[1]), float(weak[2])),
+                            fit, float(np.max(np.abs(record.error[-n:]))), frozen.max_error)
+
+
 def _periods(row: Row, quick: bool) -> int:
     if row.table_set == "filtered_prbs":
         return 2 if quick else 4
