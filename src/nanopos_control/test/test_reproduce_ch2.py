@@ -142,18 +142,25 @@ def test_preisach_error_dead_zone_makes_the_compensation_worse_issue_24_2() -> N
     impulses (test above), so the samples outside the dead zone are exactly the biased ones and θ̂ follows them
     (5 µm @ 5 Hz, quick: 0.199 µm with g_0 = 100 µm/s against 0.168 µm without and 0.175 µm frozen, measured)."""
     row = _row("5.0 µm @ 5.0 Hz")
-    stage = chapter2.Preisach(chapter2.preisach_params(row.amplitude))
-    plain = chapter2.run_feedforward(stage, row, True, 5, estimator=chapter2.PREISACH_ESTIMATOR)
+    analytic = {"voltage_derivative": "analytic"}  # without the chapter's projection: the dead zone alone
+    plain = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True, 5,
+                                     estimator=analytic)
     dz = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True, 5,
-                                  estimator={**chapter2.PREISACH_ESTIMATOR, "error_dead_zone": 1e-4})
+                                  estimator={**analytic, "error_dead_zone": 1e-4})
     # 10 %: five times the adaptive runs' spread over noise seeds 2–4 (1 %, 2.5 µm row)
     assert dz.max_error > 1.1 * plain.max_error
 
 
-def test_error_dead_zone_rejects_a_negative_value() -> None:
+def test_error_dead_zone_and_ratio_band_reject_bad_values() -> None:
     start = chapter2.table_2_1_params(chapter2.START_SET).with_linear_gain(0.155e-6)
     with pytest.raises(ValueError, match="error_dead_zone must be >= 0"):
         HysteresisCompensationParams.from_hysteresis(start, error_dead_zone=-1.0)
+    for band in ((1.5, 1.4), (0.9, 1.4), (1.2, 2.1), (0.0, 1.5)):
+        with pytest.raises(ValueError, match="ratio_min, ratio_max must be"):
+            HysteresisCompensationParams.from_hysteresis(start, ratio_min=band[0], ratio_max=band[1])
+    # defaults: both off, today's behaviour
+    params = HysteresisCompensationParams.from_hysteresis(start)
+    assert (params.error_dead_zone, params.ratio_min, params.ratio_max) == (0.0, 0.0, 0.0)
 
 
 # quick size, start at the 5 µm set (measured adaptive / frozen): 1.10, 1.08, 0.96, 1.00. The first two are the
@@ -176,6 +183,11 @@ def test_preisach_adaptive_at_least_as_good_as_the_frozen_set_quick_issue_24_2(l
                                         periods, estimator=chapter2.PREISACH_ESTIMATOR)
     fixed = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True,
                                      periods, adapt=False)
+    # the projection of PREISACH_ESTIMATOR holds θ̂ in its band (to the Newton steps' rounding), no update rejected
+    est = adaptive.estimates
+    lo, hi = chapter2.PREISACH_RATIO_BAND
+    assert lo * (1 - 1e-9) <= est["gamma"] / (est["alpha"] * est["beta"]) <= hi * (1 + 1e-9)
+    assert est["rejected_updates"] == 0
     # 2 %: the run-to-run noise, the spread over noise seeds 2–4 of the frozen runs (1.9 % on the 2.5 µm row,
     # 0.2 % on the 7.5 µm row) and of the adaptive ones (1.0 %, 2.5 µm row)
     assert adaptive.max_error <= 1.02 * fixed.max_error

@@ -63,6 +63,10 @@ class HysteresisCompensationParams:
     voltage_derivative: str = "difference"  # u̇ in φ: "analytic" from ṙ (§2.5) or "difference" of u_a
     parameter_smoothing_s: float = 0.1  # τ of the first-order lag from θ̂ to the compensator, s
     error_dead_zone: float = 0.0  # g_0, m/s: no θ̂, P update while |z̄ − θ̂ᵀφ̄|/m ≤ g_0 (§6.6.2); 0 = off
+    # projection of θ̂ in the P metric (§6.6.2) onto ratio_min ≤ γ/(αβ) ≤ ratio_max (inside §2.2.1's (1, 2]);
+    # both 0 = off
+    ratio_min: float = 0.0
+    ratio_max: float = 0.0
 
     def validated(self) -> HysteresisCompensationParams:
         """Check every field; raise ValueError naming the field, its value and the equation."""
@@ -92,6 +96,11 @@ class HysteresisCompensationParams:
             raise ValueError(f"parameter_smoothing_s must be >= 0 s, got {self.parameter_smoothing_s}")
         if self.error_dead_zone < 0:
             raise ValueError(f"error_dead_zone must be >= 0 m/s (g_0, §6.6.2), got {self.error_dead_zone}")
+        if (self.ratio_min, self.ratio_max) != (0.0, 0.0) and not 1.0 <= self.ratio_min < self.ratio_max <= 2.0:
+            raise ValueError(
+                f"ratio_min, ratio_max must be 0, 0 (off) or 1 <= ratio_min < ratio_max <= 2 (gamma/(alpha beta), "
+                f"§2.2.1), got {self.ratio_min}, {self.ratio_max}"
+            )
         if self.integral_gain < 0:
             raise ValueError(f"integral_gain must be >= 0 (2.37), got {self.integral_gain}")
         if self.voltage_derivative not in ("analytic", "difference"):
@@ -295,7 +304,29 @@ class HysteresisCompensation:
         if float(np.trace(cov)) > self._params.covariance_limit:
             lam = 1.0  # ||P|| > R_0: stop discounting (D.1)
         cov = (cov - np.outer(gain, p_phi)) / lam
+        if self._params.ratio_max > 0.0:
+            theta = self._project_ratio(theta, cov)
         return theta, 0.5 * (cov + cov.T)
+
+    def _project_ratio(self, theta: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """θ̂ onto ratio_min ≤ γ/(αβ) ≤ ratio_max along P (projection in the P metric, §6.6.2): the weak α–γ
+        direction of φ (−w|u̇| and |u̇|u collinear once w ≈ K u) cannot drift out of the band. Newton steps on the
+        bilinear constraint h = ρ₀ θ_γ − ρ_b θ_α θ_β = 0 (θ scaled by θ̂(0), ρ₀ = γ₀/(α₀β₀))."""
+        p = self._params
+        scale = self._theta_scale
+        rho0 = scale[2] / (scale[0] * scale[1])
+        for _ in range(3):
+            if theta[0] <= 0.0 or theta[1] <= 0.0:
+                break  # outside §2.2.1 altogether: left to the acceptance check of _apply_theta
+            rho = rho0 * theta[2] / (theta[0] * theta[1])
+            if p.ratio_min <= rho <= p.ratio_max:
+                break
+            bound = p.ratio_min if rho < p.ratio_min else p.ratio_max
+            h = rho0 * theta[2] - bound * theta[0] * theta[1]
+            grad = np.array([-bound * theta[1], -bound * theta[0], rho0])
+            p_grad = cov @ grad
+            theta = theta - p_grad * (h / float(grad @ p_grad))
+        return theta
 
     # -- the law ---------------------------------------------------------------------------
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
