@@ -61,9 +61,9 @@ def test_preisach_stage_mismatch_and_figure_2_5(tmp_path: pathlib.Path) -> None:
     assert status(fixed) == "not comparable" and fixed.ours > 0
     assert recs["error_reduction_fixed_parameters"].ours == pytest.approx(
         100.0 * (1.0 - fixed.ours / recs["abs_error_linear"].ours))
-    # issue 24 item 2, not closed on this row: the adaptive error is 0.071 µm against the frozen set's
-    # 0.0645 µm (+10 %, measured); it must not get worse than that (15 %: the measured gap plus margin)
-    assert recs["abs_error_compensated"].ours < 1.15 * fixed.ours
+    # issue 24 item 2: with the projection onto §2.2.1 the adaptive error is 0.056 µm against the frozen set's
+    # 0.0645 µm (measured; 0.071 µm with the analytic u̇ alone); 2 %: the seeds' spread (per-row test below)
+    assert recs["abs_error_compensated"].ours <= 1.02 * fixed.ours
     path = chapter2.figure_2_5(str(tmp_path / "fig_2_5.png"), quick=True)
     assert pathlib.Path(path).stat().st_size > 10_000
 
@@ -127,8 +127,9 @@ def test_preisach_least_squares_target_is_biased_in_beta_on_the_7_5_um_row_issue
 def test_preisach_weak_direction_costs_little_on_the_2_5_um_row_issue_24_2() -> None:
     """Along the weak α–γ direction the least-squares target is far away (α −59 %, γ −45 %, measured) but the
     compensation hardly changes: frozen there the error is within noise of the start set's. The quick-size
-    excess of this row (+10 %) is therefore the estimates' excursion on the way (α̂ +43 % after the start from
-    the virgin curve, still +17 % in period 5), not the target; at full size the row matches the frozen set."""
+    excess of this row with the analytic u̇ alone (+10 %) is therefore the estimates' excursion on the way (α̂ +43 %
+    after the start from the virgin curve, still +17 % in period 5), not the target; at full size the row matches
+    the frozen set."""
     fit = chapter2.preisach_equation_error_fit(_row("2.5 µm @ 5.0 Hz"), periods=5)
     start = chapter2.table_2_1_params(chapter2.START_SET)
     assert fit.least_squares.alpha < 0.7 * start.alpha and fit.least_squares.gamma < 0.7 * start.gamma
@@ -163,15 +164,9 @@ def test_error_dead_zone_and_ratio_band_reject_bad_values() -> None:
     assert (params.error_dead_zone, params.ratio_min, params.ratio_max) == (0.0, 0.0, 0.0)
 
 
-# quick size, start at the 5 µm set (measured adaptive / frozen): 1.10, 1.08, 0.96, 1.00. The first two are the
-# open part of issue 24 item 2 (the excursion along the weak α–γ direction after the start-up); strict: when they
-# come within, the mark must go.
-_ADAPTIVE_VS_FIXED = [
-    pytest.param("2.5 µm @ 5.0 Hz", marks=pytest.mark.xfail(strict=True, reason="issue 24 item 2: +10 %, open")),
-    pytest.param("5.0 µm @ 2.5 Hz", marks=pytest.mark.xfail(strict=True, reason="issue 24 item 2: +8 %, open")),
-    "5.0 µm @ 5.0 Hz",
-    "7.5 µm @ 5.0 Hz",
-]
+# quick size, start at the 5 µm set, adaptive / frozen (measured): 0.87, 0.99, 0.95, 0.88 with the projection onto
+# §2.2.1 of PREISACH_ESTIMATOR (1.10, 1.08, 0.96, 1.00 with the analytic u̇ alone)
+_ADAPTIVE_VS_FIXED = ["2.5 µm @ 5.0 Hz", "5.0 µm @ 2.5 Hz", "5.0 µm @ 5.0 Hz", "7.5 µm @ 5.0 Hz"]
 
 
 @pytest.mark.slow
@@ -183,7 +178,7 @@ def test_preisach_adaptive_at_least_as_good_as_the_frozen_set_quick_issue_24_2(l
                                         periods, estimator=chapter2.PREISACH_ESTIMATOR)
     fixed = chapter2.run_feedforward(chapter2.Preisach(chapter2.preisach_params(row.amplitude)), row, True,
                                      periods, adapt=False)
-    # the projection of PREISACH_ESTIMATOR holds θ̂ in its band (to the Newton steps' rounding), no update rejected
+    # the projection of PREISACH_ESTIMATOR holds θ̂ in §2.2.1 (to the Newton steps' rounding), no update rejected
     est = adaptive.estimates
     lo, hi = chapter2.PREISACH_RATIO_BAND
     assert lo * (1 - 1e-9) <= est["gamma"] / (est["alpha"] * est["beta"]) <= hi * (1 + 1e-9)

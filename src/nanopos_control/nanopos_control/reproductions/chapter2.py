@@ -155,14 +155,16 @@ _PREISACH_CACHE: dict[float, PreisachParams] = {}
 # worse than linear feed-forward (experiments in docs/reproduction_tolerances.md, test_reproduce_ch2).
 # κ_f stays the law's 2 1/s: chapter 5's 0.25 1/s (§5.4.3) tried with the difference damps the swings but not
 # the drift (7.5 µm row 0.74 µm), and with the analytic u̇ is no better than 2 1/s (sine: 0.18 vs 0.16 µm).
-# source: §6.6.2 ("parameter projection ... to avoid large parameter drift") and Table 2.1 — θ̂ is projected in the P
-# metric onto 1.34 ≤ γ/(αβ) ≤ 1.45, the range of that ratio over Table 2.1's five identified sets (1.344–1.441,
-# §2.2.1 allows (1, 2]). With compensation w ≈ K u, so −w|u̇| and |u̇|u are nearly collinear: Σφ̄φ̄ᵀ has a weak
-# direction of α and γ together (condition 1e3–3e4, `preisach_equation_error_fit`) along which the least-squares
-# target lies 20–60 % away and the estimates wander; at full size the 5 µm @ 2.5 Hz row drifted out of §2.2.1
-# (α̂ < 0, 0.364 µm) and with the band stays at 0.152 µm (frozen set 0.159 µm). Not closed: the 7.5 µm row's
-# least-squares target has β̂ +3 % (a strong direction: no projection touches it) and there the error is 0.66 µm.
-PREISACH_RATIO_BAND = (1.34, 1.45)
+# source: §6.6.2 ("parameter projection ... to avoid large parameter drift") and §2.2.1 — θ̂ is projected in the P
+# metric onto the set of §2.2.1, 1 < γ/(αβ) ≤ 2 (α, β > 0), instead of the compensator only refusing a θ̂ outside
+# it. With compensation w ≈ K u, so −w|u̇| and |u̇|u are nearly collinear: Σφ̄φ̄ᵀ has a weak direction of α and γ
+# together (condition 1e3–3e4, `preisach_equation_error_fit`) along which the least-squares target lies 20–60 %
+# away and θ̂ wanders, leaving §2.2.1 (at full size the 5 µm @ 2.5 Hz row drifted to α̂ < 0, 0.364 µm). Projected,
+# the quick rows end at 0.87–0.99 × the frozen set's error and that full-size row at 0.188 µm (frozen 0.159 µm).
+# A narrower band (Table 2.1's 1.34–1.45) was tried and is fragile: 1.44 vs 1.45 gives 0.070 vs 0.101 µm on the
+# 2.5 µm row. Not closed: the 7.5 µm row's least-squares target has β̂ +3 % (a strong direction, no projection
+# touches it), frozen there 0.66 µm; at full size the row stays above the frozen set (docs/preisach_estimator.md).
+PREISACH_RATIO_BAND = (1.0, 2.0)
 PREISACH_ESTIMATOR: dict[str, object] = {
     "voltage_derivative": "analytic", "ratio_min": PREISACH_RATIO_BAND[0], "ratio_max": PREISACH_RATIO_BAND[1],
 }
