@@ -198,7 +198,8 @@ def _mrac_scheme() -> ExportScheme:
 # The online estimators of the hysteresis compensator are not exported: these fields only act on them
 _HYSTERESIS_ESTIMATOR_FIELDS = ("adapt_hysteresis", "adapt_gain", "filter_cutoff_hz", "highpass_cutoff_hz",
                                 "forgetting_rate", "initial_covariance", "covariance_limit", "gain_forgetting_rate",
-                                "gain_initial_covariance", "voltage_derivative", "parameter_smoothing_s")
+                                "gain_initial_covariance", "voltage_derivative", "parameter_smoothing_s",
+                                "error_dead_zone", "ratio_min", "ratio_max")
 
 
 _LTI_REGISTRY = ("integral", "ppf", "irc", "iff", "psd", "di", "mrc")
