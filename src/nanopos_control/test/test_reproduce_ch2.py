@@ -156,9 +156,13 @@ def test_error_dead_zone_and_ratio_band_reject_bad_values() -> None:
     start = chapter2.table_2_1_params(chapter2.START_SET).with_linear_gain(0.155e-6)
     with pytest.raises(ValueError, match="error_dead_zone must be >= 0"):
         HysteresisCompensationParams.from_hysteresis(start, error_dead_zone=-1.0)
-    for band in ((1.5, 1.4), (0.9, 1.4), (1.2, 2.1), (0.0, 1.5)):
-        with pytest.raises(ValueError, match="ratio_min, ratio_max must be"):
+    for band in ((1.5, 1.4), (0.9, 1.4), (1.2, 2.1), (0.0, 1.0)):
+        with pytest.raises(ValueError, match="ratio_min, ratio_max must satisfy"):
             HysteresisCompensationParams.from_hysteresis(start, ratio_min=band[0], ratio_max=band[1])
+    with pytest.raises(ValueError, match="ratio_min 1.3 would not be used: ratio_max = 0"):
+        HysteresisCompensationParams.from_hysteresis(start, ratio_min=1.3)
+    # ratio_max alone: the lower bound is §2.2.1's own, 1
+    assert HysteresisCompensationParams.from_hysteresis(start, ratio_max=1.5).ratio_max == 1.5
     # defaults: both off, today's behaviour
     params = HysteresisCompensationParams.from_hysteresis(start)
     assert (params.error_dead_zone, params.ratio_min, params.ratio_max) == (0.0, 0.0, 0.0)

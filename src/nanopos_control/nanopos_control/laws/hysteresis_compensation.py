@@ -64,7 +64,7 @@ class HysteresisCompensationParams:
     parameter_smoothing_s: float = 0.1  # τ of the first-order lag from θ̂ to the compensator, s
     error_dead_zone: float = 0.0  # g_0, m/s: no θ̂, P update while |z̄ − θ̂ᵀφ̄|/m ≤ g_0 (§6.6.2); 0 = off
     # projection of θ̂ in the P metric (§6.6.2) onto ratio_min ≤ γ/(αβ) ≤ ratio_max (inside §2.2.1's (1, 2]);
-    # both 0 = off
+    # ratio_max 0 = off, ratio_min 0 = 1
     ratio_min: float = 0.0
     ratio_max: float = 0.0
 
@@ -96,10 +96,14 @@ class HysteresisCompensationParams:
             raise ValueError(f"parameter_smoothing_s must be >= 0 s, got {self.parameter_smoothing_s}")
         if self.error_dead_zone < 0:
             raise ValueError(f"error_dead_zone must be >= 0 m/s (g_0, §6.6.2), got {self.error_dead_zone}")
-        if (self.ratio_min, self.ratio_max) != (0.0, 0.0) and not 1.0 <= self.ratio_min < self.ratio_max <= 2.0:
+        if self.ratio_max == 0.0 and self.ratio_min != 0.0:
+            raise ValueError(f"ratio_min {self.ratio_min} would not be used: ratio_max = 0 turns the projection off "
+                             "(set ratio_max first)")
+        if self.ratio_max != 0.0 and not (1.0 < self.ratio_max <= 2.0 and (
+                self.ratio_min == 0.0 or 1.0 <= self.ratio_min < self.ratio_max)):
             raise ValueError(
-                f"ratio_min, ratio_max must be 0, 0 (off) or 1 <= ratio_min < ratio_max <= 2 (gamma/(alpha beta), "
-                f"§2.2.1), got {self.ratio_min}, {self.ratio_max}"
+                f"ratio_min, ratio_max must satisfy 1 <= ratio_min < ratio_max <= 2 (gamma/(alpha beta), §2.2.1; "
+                f"ratio_min 0 = 1), got {self.ratio_min}, {self.ratio_max}"
             )
         if self.integral_gain < 0:
             raise ValueError(f"integral_gain must be >= 0 (2.37), got {self.integral_gain}")
@@ -315,13 +319,14 @@ class HysteresisCompensation:
         p = self._params
         scale = self._theta_scale
         rho0 = scale[2] / (scale[0] * scale[1])
+        lower = p.ratio_min if p.ratio_min > 0.0 else 1.0
         for _ in range(3):
             if theta[0] <= 0.0 or theta[1] <= 0.0:
                 break  # outside §2.2.1 altogether: left to the acceptance check of _apply_theta
             rho = rho0 * theta[2] / (theta[0] * theta[1])
-            if p.ratio_min <= rho <= p.ratio_max:
+            if lower <= rho <= p.ratio_max:
                 break
-            bound = p.ratio_min if rho < p.ratio_min else p.ratio_max
+            bound = lower if rho < lower else p.ratio_max
             h = rho0 * theta[2] - bound * theta[0] * theta[1]
             grad = np.array([-bound * theta[1], -bound * theta[0], rho0])
             p_grad = cov @ grad

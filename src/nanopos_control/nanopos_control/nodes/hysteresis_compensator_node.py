@@ -87,7 +87,7 @@ BINDING = LawBinding(
         "error_dead_zone": ("dead zone g0 on the normalised RLS error |z - theta^T phi|/m (§6.6.2); 0 = off",
                             "m/s", 0.0, 1e3),
         "ratio_min": ("lower bound of the P-metric projection of gamma/(alpha beta), >= 1 (§2.2.1, §6.6.2); "
-                      "0 with ratio_max 0 = off", "1", 0.0, 2.0),
+                      "0 = 1; needs ratio_max > 0", "1", 0.0, 2.0),
         "ratio_max": ("upper bound of the P-metric projection of gamma/(alpha beta), <= 2 (§2.2.1, §6.6.2); "
                       "0 = off", "1", 0.0, 2.0),
     },
