@@ -65,6 +65,8 @@ class DisturbanceRecordingPort(LawPort):
         if not isinstance(law, HysteresisCompensation):
             return None
         form = law.compiled_form(samples, record_disturbance=True)
+        if form is None:
+            return None
         store_law = form.store
 
         def store() -> None:

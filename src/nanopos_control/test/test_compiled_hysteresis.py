@@ -14,6 +14,7 @@ the "difference" u̇ that divides by T) carry; they stay orders below any estima
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -115,7 +116,7 @@ def compare(params: HysteresisCompensationParams, n: int = 20000, warmup: int = 
     co = copy.deepcopy(py)
     inputs, u_py = drive(py, n, k0=warmup, sign=sign, actuator=actuator, **drive_kw)  # type: ignore[arg-type]
     form = co.compiled_form(n)
-    assert form.step is hysteresis_step
+    assert form is not None and form.step is hysteresis_step
     u_co = replay(form, inputs)
     np.testing.assert_allclose(u_co, u_py, rtol=0, atol=UTOL * np.max(np.abs(u_py)))
     assert_same_state(co, py)
@@ -309,3 +310,19 @@ def test_creep_compensation_inherited_form_equals_python() -> None:
     np.testing.assert_allclose(u_co, u_py, rtol=0, atol=1e-12 * np.max(np.abs(u_py)))
     np.testing.assert_allclose(co.state, py.state, rtol=1e-12, atol=1e-12 * np.max(np.abs(py.state)))
     assert co.step(refs[0], meas[0]) == pytest.approx(py.step(refs[0], meas[0]), rel=1e-10)
+
+
+def test_dead_zone_or_ratio_projection_has_no_compiled_form() -> None:
+    """The estimator options of the Preisach reproductions (issue 24 item 2) have no compiled branch:
+    the law says so through its contract (no form), and so does its recording port."""
+    from nanopos_plant.compiled import no_compiled_form_reason
+
+    params = HysteresisCompensationParams.from_hysteresis(START)
+    defaults = HysteresisCompensationParams.__dataclass_fields__  # both off by default: a form exists
+    assert defaults["error_dead_zone"].default == 0.0 and defaults["ratio_max"].default == 0.0
+    for option in ({"error_dead_zone": 0.5}, {"ratio_max": 2.0}, {"ratio_min": 1.2, "ratio_max": 1.8}):
+        law = HysteresisCompensation(dataclasses.replace(params, **option), FS)
+        assert law.compiled_form(100) is None, option
+        assert DisturbanceRecordingPort(law).compiled_form(100) is None
+        assert no_compiled_form_reason(law) is not None
+    assert HysteresisCompensation(params, FS).compiled_form(100) is not None

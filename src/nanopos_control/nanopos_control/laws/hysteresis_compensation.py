@@ -66,6 +66,11 @@ class HysteresisCompensationParams:
     measurement_channel: str = "displacement"  # w as measured (StageSample field)
     voltage_derivative: str = "difference"  # u̇ in φ: "analytic" from ṙ (§2.5) or "difference" of u_a
     parameter_smoothing_s: float = 0.1  # τ of the first-order lag from θ̂ to the compensator, s
+    error_dead_zone: float = 0.0  # g_0, m/s: no θ̂, P update while |z̄ − θ̂ᵀφ̄|/m ≤ g_0 (§6.6.2); 0 = off
+    # projection of θ̂ in the P metric (§6.6.2) onto ratio_min ≤ γ/(αβ) ≤ ratio_max (inside §2.2.1's (1, 2]);
+    # ratio_max 0 = off, ratio_min 0 = 1
+    ratio_min: float = 0.0
+    ratio_max: float = 0.0
 
     def validated(self) -> HysteresisCompensationParams:
         """Check every field; raise ValueError naming the field, its value and the equation."""
@@ -93,6 +98,17 @@ class HysteresisCompensationParams:
             )
         if self.parameter_smoothing_s < 0:
             raise ValueError(f"parameter_smoothing_s must be >= 0 s, got {self.parameter_smoothing_s}")
+        if self.error_dead_zone < 0:
+            raise ValueError(f"error_dead_zone must be >= 0 m/s (g_0, §6.6.2), got {self.error_dead_zone}")
+        if self.ratio_max == 0.0 and self.ratio_min != 0.0:
+            raise ValueError(f"ratio_min {self.ratio_min} would not be used: ratio_max = 0 turns the projection off "
+                             "(set ratio_max first)")
+        if self.ratio_max != 0.0 and not (1.0 < self.ratio_max <= 2.0 and (
+                self.ratio_min == 0.0 or 1.0 <= self.ratio_min < self.ratio_max)):
+            raise ValueError(
+                f"ratio_min, ratio_max must satisfy 1 <= ratio_min < ratio_max <= 2 (gamma/(alpha beta), §2.2.1; "
+                f"ratio_min 0 = 1), got {self.ratio_min}, {self.ratio_max}"
+            )
         if self.integral_gain < 0:
             raise ValueError(f"integral_gain must be >= 0 (2.37), got {self.integral_gain}")
         if self.voltage_derivative not in ("analytic", "difference"):
@@ -294,9 +310,13 @@ class HysteresisCompensation:
              c[6] * f0 + c[7] * f1 + c[8] * f2)
         n2 = f0 * q[0] + f1 * q[1] + f2 * q[2]  # n_s² = φᵀPφ (D.4)
         m2 = 1.0 + n2
+        err = z - (t0 * f0 + t1 * f1 + t2 * f2)
+        g0 = self._params.error_dead_zone
+        if g0 > 0.0 and abs(err) <= g0 * _UM * math.sqrt(m2):
+            # dead zone (§6.6.2): an error the model mismatch can explain carries no information on θ
+            return theta, cov
         den = lam * m2 + n2  # weighted RLS, weight 1/m²
         g = (q[0] / den, q[1] / den, q[2] / den)
-        err = z - (t0 * f0 + t1 * f1 + t2 * f2)
         theta = np.array([t0 + g[0] * err, t1 + g[1] * err, t2 + g[2] * err])
         if c[0] + c[4] + c[8] > self._params.covariance_limit:
             lam = 1.0  # ||P|| > R_0: stop discounting (D.1)
@@ -304,7 +324,31 @@ class HysteresisCompensation:
         for i in range(3):  # 0.5 (P + Pᵀ): the diagonal stays as it is
             for j in range(i + 1, 3):
                 new[3 * i + j] = new[3 * j + i] = 0.5 * (new[3 * i + j] + new[3 * j + i])
-        return theta, np.array(new).reshape(3, 3)
+        cov_new = np.array(new).reshape(3, 3)
+        if self._params.ratio_max > 0.0:
+            theta = self._project_ratio(theta, cov_new)
+        return theta, cov_new
+
+    def _project_ratio(self, theta: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """θ̂ onto ratio_min ≤ γ/(αβ) ≤ ratio_max along P (projection in the P metric, §6.6.2): the weak α–γ
+        direction of φ (−w|u̇| and |u̇|u collinear once w ≈ K u) cannot drift out of the band. Newton steps on the
+        bilinear constraint h = ρ₀ θ_γ − ρ_b θ_α θ_β = 0 (θ scaled by θ̂(0), ρ₀ = γ₀/(α₀β₀))."""
+        p = self._params
+        scale = self._theta_scale
+        rho0 = scale[2] / (scale[0] * scale[1])
+        lower = p.ratio_min if p.ratio_min > 0.0 else 1.0
+        for _ in range(3):
+            if theta[0] <= 0.0 or theta[1] <= 0.0:
+                break  # outside §2.2.1 altogether: left to the acceptance check of _apply_theta
+            rho = rho0 * theta[2] / (theta[0] * theta[1])
+            if lower <= rho <= p.ratio_max:
+                break
+            bound = lower if rho < lower else p.ratio_max
+            h = rho0 * theta[2] - bound * theta[0] * theta[1]
+            grad = np.array([-bound * theta[1], -bound * theta[0], rho0])
+            p_grad = cov @ grad
+            theta = theta - p_grad * (h / float(grad @ p_grad))
+        return theta
 
     # -- the law ---------------------------------------------------------------------------
     def step(self, reference: ReferenceSample, measurement: StageSample) -> float:
@@ -379,7 +423,7 @@ class HysteresisCompensation:
         return control.ss([[0.0]], [[ki, -ki]], [[1.0]], [[1.0 / gain, 0.0]])
 
     # -- the compiled face (nanopos_plant.compiled, issue 21 item 1) -------------------------
-    def compiled_form(self, samples: int, record_disturbance: bool = False) -> CompiledForm:
+    def compiled_form(self, samples: int, record_disturbance: bool = False) -> CompiledForm | None:
         """The compiled face of `step`: `hysteresis_step` on this law's parameters and whole state
         (estimates, covariances, observer, integral, filters, rejection count), all of it handed
         back by `store()`. Every setting has its compiled branch (compensate, adapt_hysteresis,
@@ -393,8 +437,14 @@ class HysteresisCompensation:
 
         The step does the Python step's floating-point operations in the same order (W by
         `lambert_w0`, the RLS on scalars), so it gives the same numbers (bit for bit with numba's
-        default, non-contracting float semantics and the same libm `exp`)."""
+        default, non-contracting float semantics and the same libm `exp`).
+
+        None while the estimator's dead zone (`error_dead_zone`) or its γ/(αβ) projection
+        (`ratio_min`/`ratio_max`, §6.6.2, used by the Preisach reproductions) is on: the compiled step
+        does not have those branches yet, so such a law runs the Python path (the loop says why)."""
         p = self._params
+        if p.error_dead_zone > 0.0 or p.ratio_max > 0.0:
+            return None
         trace = max(int(samples), 0) if record_disturbance else 0
         data = np.zeros(_D_TRACE + trace)
         data[_D_FS], data[_D_DT] = self.sample_rate_hz, self._dt
