@@ -21,4 +21,7 @@
     measurement_channel: displacement
     voltage_derivative: difference
     parameter_smoothing_s: 0.1
+    error_dead_zone: 0.0
+    ratio_min: 0.0
+    ratio_max: 0.0
     plant_preset: table_2_1
