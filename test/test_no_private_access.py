@@ -31,6 +31,14 @@ ALLOWED = {
     ("nanopos_plant/nanopos_plant/nodes/common.py", "_parameter_overrides"):
         "rclpy.node.Node keeps the command line's and parameter files' values there and has no public "
         "accessor: needed to tell a use_sim_time (or a YAML-boolean string) the user gave from the default",
+    ("nanopos_plant/nanopos_plant/compiled.py", "_get_wrapper_address"):
+        "numba has no public way to get a compiled function's C entry address for a signature; its "
+        "first-class function type uses this one (numba/experimental/function_type.py)",
+    ("nanopos_plant/nanopos_plant/compiled.py", "_get_jit_address"):
+        "as _get_wrapper_address: the numba-callconv entry address of the same compiled function",
+    ("nanopos_plant/nanopos_plant/compiled.py", "_getvalue"):
+        "numba's cgutils struct proxy: its documented way (in numba's own extension examples) to turn "
+        "the built struct into the LLVM value an intrinsic returns",
     ("nanopos_tools/nanopos_tools/nodes/recorder_node.py", "_parameter_overrides"):
         "as in common.py: the recorder's use_sim_time default (false) applies only when the user gave none",
 }

@@ -11,6 +11,7 @@
   <exec_depend>nanopos_plant</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- no rosdep key: the pip name (requirements.txt pins it) -->
   <exec_depend>control</exec_depend>

@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit, types
 from numba.core import cgutils
 from numba.core.errors import NumbaExperimentalFeatureWarning
-from numba.experimental.function_type import _get_jit_address, _get_wrapper_address
+from numba.experimental import function_type as numba_function_type
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
@@ -78,7 +78,8 @@ def function_addresses(step: Any, role: str = "law") -> tuple[int, int]:
     found = _ADDRESSES.get(key)
     if found is None:
         signature = _ROLES[role]
-        found = _ADDRESSES[key] = (int(_get_wrapper_address(step, signature)), int(_get_jit_address(step, signature)))
+        found = _ADDRESSES[key] = (int(numba_function_type._get_wrapper_address(step, signature)),
+                                        int(numba_function_type._get_jit_address(step, signature)))
         _KEEP.append(step)
     return found
 

@@ -65,3 +65,37 @@ def test_the_half_built_executor_message_is_dropped_only_after_a_signal(state, p
                             timeout=60)
     assert result.returncode == 0 and "done" in result.stdout, result.stderr
     assert ("_sigint_gc" in result.stderr) is printed, result.stderr
+
+
+SWALLOWED = """
+import gc, signal, sys, time
+from nanopos_plant.nodes import startup
+startup._phase = "node"
+signal.signal(signal.SIGINT, startup._handler)
+sys.unraisablehook = startup._unraisable
+if sys.argv[1] == "signalled":
+    startup._received.append(signal.SIGINT)
+
+class Finalised:
+    def __del__(self):
+        raise KeyboardInterrupt  # where our handler's KeyboardInterrupt can land: inside a finalizer
+
+try:
+    Finalised()
+    gc.collect()
+    for _ in range(1000):  # the re-delivered signal interrupts this loop
+        time.sleep(0.001)
+    print("not stopped")
+except KeyboardInterrupt:
+    print("stopped")
+"""
+
+
+@pytest.mark.parametrize("state, printed", [("signalled", False), ("quiet", True)])
+def test_our_keyboard_interrupt_swallowed_by_a_finalizer_is_dropped_and_delivered_again(state, printed):
+    # seen in a fresh-clone test_sigint: SIGINT after irc_controller's "ready", the KeyboardInterrupt
+    # landing in llvmlite's ObjectRef.__del__ ("Exception ignored in ... KeyboardInterrupt")
+    result = subprocess.run([sys.executable, "-c", SWALLOWED, state], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert ("Traceback" in result.stderr) is printed, result.stderr
+    assert result.stdout.strip() == ("stopped" if state == "signalled" else "not stopped"), result.stdout

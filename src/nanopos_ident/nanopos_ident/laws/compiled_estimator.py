@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from nanopos_ident.laws.projection import CODE_COVARIANCE_FROZEN, CODE_LOWER, CODE_NONFINITE, CODE_UPPER
+from nanopos_ident.laws.regressor import EstimatorBookkeeping
 from nanopos_plant.compiled import CompiledForm
 
 I_HAS_PREV, I_LINEAR, I_LAST_CODE, I_LAST_FLAG, I_CODES_SEEN, I_N_PROJ, I_N_REJ, I_N_FROZEN = range(8)
@@ -55,12 +56,12 @@ def estimator_form(est: Any, step: Any, parameters: Sequence[ArrayLike], extra_i
     """The CompiledForm of a RecursiveEstimator `est`: data = [state | prev | parameters...] (the
     offsets the law's step uses are fixed by the law's state size and n_inputs), and its store."""
     n_state, n_inputs = int(est.state.size), int(est.n_inputs)
+    kept = est.bookkeeping()
     data = np.ascontiguousarray(np.concatenate([
-        np.asarray(est.state, dtype=float), np.asarray(est._prev, dtype=float),
+        np.asarray(est.state, dtype=float), np.asarray(kept.previous_inputs, dtype=float),
         *(np.atleast_1d(np.asarray(p, dtype=float)).ravel() for p in parameters)]), dtype=np.float64)
-    index = np.array([int(est._has_prev), int(bool(getattr(est, "_linear", True))), est._last_code,
-                      est._last_flag, est._codes_seen, est._n_proj, est._n_rej, est._n_frozen,
-                      *extra_index], dtype=np.int64)
+    index = np.array([int(kept.has_previous), int(est.linear_hold), kept.last_code, kept.last_flag,
+                      kept.codes_seen, kept.projected, kept.rejected, kept.frozen, *extra_index], dtype=np.int64)
     return CompiledForm(step, data, index,
                         _store(est, data, index, n_state, n_inputs), role="estimator")
 
@@ -69,13 +70,9 @@ def _store(est: Any, data: NDArray[np.float64], index: NDArray[np.int64], n_stat
            n_inputs: int) -> Callable[[], None]:
     def store() -> None:
         est.state = data[:n_state].copy()
-        est._prev = data[n_state:n_state + n_inputs].copy()
-        est._has_prev = bool(index[I_HAS_PREV])
-        est._last_code = int(index[I_LAST_CODE])
-        est._last_flag = int(index[I_LAST_FLAG])
-        est._codes_seen = int(index[I_CODES_SEEN])
-        est._n_proj = int(index[I_N_PROJ])
-        est._n_rej = int(index[I_N_REJ])
-        est._n_frozen = int(index[I_N_FROZEN])
+        est.restore_bookkeeping(EstimatorBookkeeping(
+            data[n_state:n_state + n_inputs].copy(), bool(index[I_HAS_PREV]), int(index[I_LAST_CODE]),
+            int(index[I_LAST_FLAG]), int(index[I_CODES_SEEN]), int(index[I_N_PROJ]), int(index[I_N_REJ]),
+            int(index[I_N_FROZEN])))
 
     return store

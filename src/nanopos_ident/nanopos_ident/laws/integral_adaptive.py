@@ -139,7 +139,7 @@ def ial_step(s: NDArray[np.float64], prev: NDArray[np.float64], cur: NDArray[np.
 
 
 @numba.njit(cache=True)
-def _cov_diag(s: NDArray[np.float64], dt: float, out: NDArray[np.float64]) -> None:
+def cov_diag(s: NDArray[np.float64], dt: float, out: NDArray[np.float64]) -> None:
     """σ̂² T_s diag(R⁻¹), σ̂² = 2J/W; inf while R is singular."""
     r = s[3:12].reshape((3, 3))
     theta = s[0:3]
@@ -175,7 +175,7 @@ def ial_run(s: NDArray[np.float64], prev: NDArray[np.float64], has_prev: bool, i
         prev[:] = inputs[k]
         has_prev = True
         theta[k] = s[0:3]
-        _cov_diag(s, dt, row)
+        cov_diag(s, dt, row)
         cov[k] = row
     return theta, cov, codes
 
@@ -244,7 +244,7 @@ class IntegralAdaptiveLaw(RecursiveEstimator):
 
     def _covariance_diag(self) -> NDArray[np.float64]:
         out = np.empty(3)
-        _cov_diag(self.state, self.dt, out)
+        cov_diag(self.state, self.dt, out)
         return out
 
     def compiled_form(self, samples: int) -> CompiledForm:
@@ -260,6 +260,11 @@ class IntegralAdaptiveLaw(RecursiveEstimator):
     def gain(self) -> NDArray[np.float64]:
         """Γ as a matrix (D.5)."""
         return np.diag(self._gamma)
+
+    @property
+    def gain_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(Γ diagonal, normalisation diagonal) as the kernels read them (D.5)–(D.6)."""
+        return self._gamma, self._nw
 
     @property
     def information(self) -> NDArray[np.float64]:

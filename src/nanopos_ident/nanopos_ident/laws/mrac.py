@@ -54,7 +54,7 @@ from nanopos_control.laws.model_reference import (
     ModelReferenceMap,
     butterworth_polynomial,
 )
-from nanopos_ident.laws.integral_adaptive import IntegralAdaptiveLaw, IntegralAdaptiveParams, _cov_diag, ial_step
+from nanopos_ident.laws.integral_adaptive import IntegralAdaptiveLaw, IntegralAdaptiveParams, cov_diag, ial_step
 from nanopos_ident.laws.prefilters import Chapter6PrefilterParams, signal_chain_filter, ss_step
 from nanopos_ident.laws.projection import (
     CODE_COVARIANCE_FROZEN,
@@ -65,7 +65,13 @@ from nanopos_ident.laws.projection import (
     describe_code,
     project_step,
 )
-from nanopos_ident.laws.regressor import MICROMETRE, EstimateTrace, RegressorFilter, gain_matrix_to_si
+from nanopos_ident.laws.regressor import (
+    MICROMETRE,
+    EstimateTrace,
+    EstimatorBookkeeping,
+    RegressorFilter,
+    gain_matrix_to_si,
+)
 from nanopos_plant.compiled import LAW_SIGNATURE, W_R, CompiledForm, w_index
 from nanopos_plant.models.samples import ReferenceSample, StageSample
 
@@ -631,7 +637,7 @@ class ModelReferenceAdaptiveControl:
 # slots (D_*, I_*); the arrays (filter bank, gains, map pieces, adaptive-law state, regressor
 # filters, the frame buffer, scratch) are regions of `data` whose offsets are stored in index[R_*].
 # The adaptive law and the regressor filters run the same njit kernels as the Python path
-# (ial_step, _cov_diag, ss_step on the same frame buffer), so those numbers are bit-identical; the
+# (ial_step, cov_diag, ss_step on the same frame buffer), so those numbers are bit-identical; the
 # control law's dot products (summed in order, not by BLAS) and the (E.6) solve (LU written out,
 # not LAPACK) may differ from numpy's in the last bits.
 #
@@ -781,7 +787,7 @@ def _flush_block(data: FloatArray, index: IntArray) -> None:
         codes[k] = code
         for j in range(3):
             tr_theta[k, j] = s[j]
-        _cov_diag(s, dt, row3)
+        cov_diag(s, dt, row3)
         for j in range(3):
             tr_cov[k, j] = row3[j]
     # RecursiveEstimator._record (status_from_codes's counts)
@@ -1084,8 +1090,11 @@ def _build_compiled_form(law: ModelReferenceAdaptiveControl, tally: Any) -> Comp
     g = law._gains
     nominal = law._map(np.asarray(p.theta0, dtype=float))
     nom = nominal if not isinstance(nominal, str) else g
-    gamma = np.asarray(est._gamma, dtype=float)
-    nw = np.asarray(est._nw, dtype=float)
+    gamma_arr, nw_arr = est.gain_arrays
+    gamma = np.asarray(gamma_arr, dtype=float)
+    nw = np.asarray(nw_arr, dtype=float)
+    kept = est.bookkeeping()
+    lower, upper = est.bounds_arrays
 
     def gains_parts(gg: _Gains) -> list[FloatArray]:
         return [gg.theta_p, gg.w_x, gg.design.theta1, gg.design.theta2]
@@ -1097,9 +1106,9 @@ def _build_compiled_form(law: ModelReferenceAdaptiveControl, tally: Any) -> Comp
         "theta0": np.asarray(p.theta0, dtype=float),
         "new_thp": np.zeros(3), "new_wx": np.zeros(nb), "new_th1": np.zeros(n), "new_th2": np.zeros(n),
         "s0": s0, "s1": s1, "s2": s2, "p0": p0, "p1": p1, "p2": p2, "ms": np.zeros(nm * nm), "mp": np.zeros(nm),
-        "est_s": est.state, "est_prev": est._prev, "gamma": gamma, "sqrt_gamma": np.sqrt(gamma),
+        "est_s": est.state, "est_prev": kept.previous_inputs, "gamma": gamma, "sqrt_gamma": np.sqrt(gamma),
         "weight": np.sqrt(np.asarray(est.params.normalization, dtype=float)), "nw": nw,
-        "lower": est._lower, "upper": est._upper,
+        "lower": lower, "upper": upper,
         "ua": uf.a, "ub": uf.b, "uc": uf.c, "ud": uf.d, "ux": uf.state,
         "ya": yf.a, "yb": yf.b, "yc": yf.c, "yd": yf.d, "yx": yf.state,
         "uin": np.zeros(1), "uout": np.zeros(1), "yin": np.zeros(1), "yout": np.zeros(3),
@@ -1125,10 +1134,10 @@ def _build_compiled_form(law: ModelReferenceAdaptiveControl, tally: Any) -> Comp
     index[I_UPDATES], index[I_REJ_UPDATES] = law._updates, law._rejected_updates
     index[I_LAST_PROJ], index[I_LAST_REJ] = law._last_counts
     index[I_TOTAL_PROJ], index[I_TOTAL_REJ] = law._total_counts
-    index[I_HAS_PREV] = int(est._has_prev)
-    index[I_E_PROJ], index[I_E_REJ], index[I_E_FROZEN] = est._n_proj, est._n_rej, est._n_frozen
-    index[I_E_SEEN], index[I_E_LAST_CODE], index[I_E_LAST_FLAG] = est._codes_seen, est._last_code, est._last_flag
-    index[I_LINEAR] = int(est._linear)
+    index[I_HAS_PREV] = int(kept.has_previous)
+    index[I_E_PROJ], index[I_E_REJ], index[I_E_FROZEN] = kept.projected, kept.rejected, kept.frozen
+    index[I_E_SEEN], index[I_E_LAST_CODE], index[I_E_LAST_FLAG] = kept.codes_seen, kept.last_code, kept.last_flag
+    index[I_LINEAR] = int(est.linear_hold)
     index[I_NOMINAL_OK] = int(not isinstance(nominal, str))
     index[I_TRACE_LEN] = -1
     index[I_NU], index[I_NY], index[I_NB], index[I_NM], index[I_NTH] = nu, ny, nb, nm, n
@@ -1170,11 +1179,9 @@ def _build_compiled_form(law: ModelReferenceAdaptiveControl, tally: Any) -> Comp
                                 float(data[D_C0]), float(data[D_DEN]))
             index[I_GAINS_CHANGED] = 0
         est.state = region("est_s").copy()
-        est._prev[:] = region("est_prev")
-        est._has_prev = bool(index[I_HAS_PREV])
-        est._n_proj, est._n_rej, est._n_frozen = int(index[I_E_PROJ]), int(index[I_E_REJ]), int(index[I_E_FROZEN])
-        est._codes_seen, est._last_code = int(index[I_E_SEEN]), int(index[I_E_LAST_CODE])
-        est._last_flag = int(index[I_E_LAST_FLAG])
+        est.restore_bookkeeping(EstimatorBookkeeping(
+            region("est_prev").copy(), bool(index[I_HAS_PREV]), int(index[I_E_LAST_CODE]), int(index[I_E_LAST_FLAG]),
+            int(index[I_E_SEEN]), int(index[I_E_PROJ]), int(index[I_E_REJ]), int(index[I_E_FROZEN])))
         uf.state[:] = region("ux")
         yf.state[:] = region("yx")
         m = int(index[I_TRACE_LEN])

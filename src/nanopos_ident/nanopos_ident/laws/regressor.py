@@ -316,6 +316,21 @@ class WithTheta0:
         return dataclasses.replace(self, theta0=(b0, a1, a0))  # type: ignore[type-var]
 
 
+@dataclass
+class EstimatorBookkeeping:
+    """What a RecursiveEstimator keeps besides its state: the previous sample's inputs and the
+    counters of the per-sample codes (projected, rejected, covariance frozen)."""
+
+    previous_inputs: NDArray[np.float64]
+    has_previous: bool
+    last_code: int
+    last_flag: int
+    codes_seen: int
+    projected: int
+    rejected: int
+    frozen: int
+
+
 class RecursiveEstimator(ABC):
     """Shared per-sample / batch faces; subclasses supply the compiled step and batch kernels.
 
@@ -373,6 +388,32 @@ class RecursiveEstimator(ABC):
     def _configure(self) -> None:
         lower, upper = (self._params.bounds or UNBOUNDED).arrays()
         self._lower, self._upper = lower, upper
+
+    # -- the compiled forms' access to the per-sample bookkeeping (nanopos_plant.compiled) -----------
+    _linear = True  # inputs linear across the interval (the EKFs set their `hold`)
+
+    @property
+    def bounds_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(lower, upper) of the projection (the arrays the kernels read)."""
+        return self._lower, self._upper
+
+    @property
+    def linear_hold(self) -> bool:
+        """Inputs interpolated linearly over the sample interval (False: held)."""
+        return bool(self._linear)
+
+    def bookkeeping(self) -> EstimatorBookkeeping:
+        """The previous inputs and the code counters `update` keeps, for a compiled form."""
+        return EstimatorBookkeeping(self._prev.copy(), bool(self._has_prev), int(self._last_code),
+                                    int(self._last_flag), int(self._codes_seen), int(self._n_proj),
+                                    int(self._n_rej), int(self._n_frozen))
+
+    def restore_bookkeeping(self, kept: EstimatorBookkeeping) -> None:
+        """Take the bookkeeping back from a compiled form that ran samples of this estimator."""
+        self._prev = np.array(kept.previous_inputs, dtype=float)
+        self._has_prev = bool(kept.has_previous)
+        self._last_code, self._last_flag, self._codes_seen = kept.last_code, kept.last_flag, kept.codes_seen
+        self._n_proj, self._n_rej, self._n_frozen = kept.projected, kept.rejected, kept.frozen
 
     def restart_inputs(self) -> None:
         """Forget the previous sample's inputs (θ̂ and P are kept): the next `update` only stores

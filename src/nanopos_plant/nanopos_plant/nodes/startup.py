@@ -88,8 +88,19 @@ def _unraisable(unraisable: Any) -> None:
     just then fails in `SignalHandlerGuardCondition(context)` and the half-built executor's and guard
     condition's `__del__` fail the same way (seen at a SIGINT right after a controller's "ready" line,
     under load). Only AttributeErrors in rclpy's `__del__` methods after a signal of ours are dropped;
-    everything else goes to Python's own hook."""
+    everything else goes to Python's own hook.
+
+    And our own KeyboardInterrupt, when the handler raised it inside a finalizer (a `__del__` cannot
+    pass it on: Python prints "Exception ignored in ... KeyboardInterrupt"; seen in llvmlite's
+    `ObjectRef.__del__` while numba compiled in a fresh clone): the message is dropped and the
+    signal delivered again a moment later (from a timer thread: raised here, it would land in this
+    hook), so the node still stops, at a bytecode outside the finalizer."""
     obj = getattr(unraisable, "object", None)
+    if _received and unraisable.exc_type is KeyboardInterrupt and _phase == "node":
+        timer = threading.Timer(0.002, os.kill, (os.getpid(), _received[-1]))
+        timer.daemon = True
+        timer.start()
+        return
     if (_received and unraisable.exc_type is AttributeError
             and str(getattr(obj, "__qualname__", "")).endswith(".__del__")
             and str(getattr(obj, "__module__", "")).startswith("rclpy.")):
