@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import subprocess
 import sys
@@ -32,10 +31,10 @@ TOLERANCE = 1e-9
 
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], dict]:
-    if not os.environ.get("NANOPOS_ENV_SOURCED"):
-        pytest.skip("needs `source env.sh` (the bench starts the installed nodes)")
     out = tmp_path_factory.mktemp("scheme_bench") / "results.json"
-    command = [sys.executable, str(BENCH), "--quick", "--schemes", ",".join(SCHEMES),
+    # the bench starts the installed nodes: run it with env.sh sourced (whether or not this shell was)
+    command = ["bash", "-c", f'source "{ROOT / "env.sh"}" > /dev/null && exec "$0" "$@"', sys.executable,
+               str(BENCH), "--quick", "--schemes", ",".join(SCHEMES),
                "--check-samples", str(CHECK_SAMPLES), "--window-s", "0.5", "--seconds", "0.02",
                "--json", str(out)]
     # a loaded 2-core machine: a ROS loop process alone took 20 s to start in this session
